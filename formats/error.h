@@ -1,0 +1,28 @@
+// One error type for the whole C++ code base. The message always names what was wrong: the file, the tensor,
+// the key or the argument. The C API turns it into a status code plus the context's last-error text.
+#pragma once
+#include <sstream>
+#include <stdexcept>
+#include <string>
+
+namespace tp {
+
+struct Error : std::runtime_error {
+    explicit Error(const std::string& what) : std::runtime_error(what) {}
+};
+
+namespace detail {
+inline void append(std::ostringstream&) {}
+template <typename T, typename... Rest>
+void append(std::ostringstream& os, const T& v, const Rest&... rest) { os << v; append(os, rest...); }
+}  // namespace detail
+
+// fail("file ", path, ": tensor ", name, " has ", n, " dims") throws tp::Error with the concatenated message.
+template <typename... Args>
+[[noreturn]] void fail(const Args&... args) {
+    std::ostringstream os;
+    detail::append(os, args...);
+    throw Error(os.str());
+}
+
+}  // namespace tp

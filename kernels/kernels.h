@@ -1,0 +1,65 @@
+// Compute kernels: CPU feature detection, a deterministic thread pool, and matrix products against weights stored
+// in any of our GGUF tensor types. Each op has a plain scalar reference (*_ref) that the ISA kernels are tested
+// against; the ISA variant is chosen once at start-up from the CPU's features (XNNPACK-style), with a portable
+// fallback, so the same binary runs on AVX-512, AVX2-only and plain x86-64 machines.
+#pragma once
+#include <cstdint>
+#include <functional>
+#include <string>
+
+#include "formats/ggml_types.h"
+
+namespace tp {
+
+struct CpuFeatures {
+    bool sse42 = false, avx = false, avx2 = false, fma = false, f16c = false;
+    bool avx512f = false, avx512bw = false, avx512vl = false, avx512dq = false, avx512vnni = false,
+         avx512bf16 = false;
+    std::string describe() const;  // "avx2 fma f16c avx512f ..." (what bench reports)
+};
+const CpuFeatures& cpu_features();
+
+enum class Isa { Scalar = 0, AVX2 = 1, AVX512 = 2 };
+const char* isa_name(Isa isa);
+Isa best_isa();                 // from cpu_features(); honours env THINKPROPRIO_ISA=scalar|avx2|avx512 (capped)
+Isa active_isa();               // what the dispatch uses now
+void set_active_isa(Isa isa);   // tests and bench; throws tp::Error when the CPU lacks it
+
+// A fixed-size pool. parallel_for splits [0, n) into contiguous chunks, one per worker, in a fixed way; kernels
+// make every output element's arithmetic independent of the split, so results are bitwise identical for any
+// thread count.
+class ThreadPool {
+public:
+    explicit ThreadPool(int n_threads);  // n_threads >= 1; the calling thread is worker 0
+    ~ThreadPool();
+    ThreadPool(const ThreadPool&) = delete;
+    ThreadPool& operator=(const ThreadPool&) = delete;
+    int size() const { return n_threads_; }
+    // fn(begin, end, worker_index). Blocks until all chunks are done. Exceptions in fn are re-thrown here.
+    void parallel_for(int64_t n, const std::function<void(int64_t, int64_t, int)>& fn);
+
+private:
+    struct Impl;
+    Impl* impl_;
+    int n_threads_;
+};
+
+// A weight matrix in nn.Linear layout: `rows` output features, each a contiguous row of `cols` inputs stored in
+// `type` (for block types cols is a multiple of the block size; row stride = ggml_row_size(type, cols)).
+struct WeightRef {
+    GGMLType type = GGMLType::F32;
+    const void* data = nullptr;
+    int64_t rows = 0;  // N
+    int64_t cols = 0;  // K
+};
+
+// y[m*ldy + n] = sum_k x[m*ldx + k] * W[n, k] + (bias ? bias[n] : 0), for m < M, n < W.rows.
+// Activations are f32; weights of any type are widened to f32 (no activation quantisation), accumulation in f32.
+// pool may be null (single thread).
+void matmul(const float* x, int64_t M, int64_t ldx, const WeightRef& W, const float* bias, float* y, int64_t ldy,
+            ThreadPool* pool);
+// Plain scalar reference of the same contract (double accumulation is NOT used: same f32 maths, naive order).
+void matmul_ref(const float* x, int64_t M, int64_t ldx, const WeightRef& W, const float* bias, float* y,
+                int64_t ldy);
+
+}  // namespace tp
