@@ -42,6 +42,9 @@ struct Checkpoint {
     std::optional<nlohmann::json> config;   // safetensors __metadata__["config"] parsed, or Lightning hyper_parameters
     nlohmann::json metadata = nlohmann::json::object();  // safetensors __metadata__ (string -> string)
     std::vector<std::shared_ptr<MappedFile>> files;       // keep the mappings alive
+    // Things the reader skipped without failing (e.g. a hyper_parameters value that is not plain data, a
+    // non-tensor entry in a state dict). The converter reports them.
+    std::vector<std::string> warnings;
 
     const SourceTensor* find(const std::string& name) const;
 };
@@ -69,5 +72,21 @@ void write_safetensors(const std::string& path, const std::vector<TensorToWrite>
 // so that torch.load can read it and our reader reads torch's own files the same way.
 void write_torch_checkpoint(const std::string& path, const std::vector<TensorToWrite>& state_dict,
                             const nlohmann::json& hyper_parameters, const std::vector<TensorToWrite>* ema_weights);
+
+// Knobs of the torch writer, for tests. zip64_threshold: sizes and offsets >= it get zip64 fields (torch/miniz use
+// 0xFFFFFFFF; a test lowers it to exercise the > 4 GiB layout on a small file).
+struct TorchWriteOptions {
+    std::string archive_name = "archive";  // torch >= 2.1 writes "archive/"; torch 1.13 the file's stem
+    uint64_t zip64_threshold = 0xFFFFFFFFull;
+};
+void write_torch_checkpoint(const std::string& path, const std::vector<TensorToWrite>& state_dict,
+                            const nlohmann::json& hyper_parameters, const std::vector<TensorToWrite>* ema_weights,
+                            const TorchWriteOptions& options);
+
+// Half-precision helpers shared by the readers (exact; subnormals, inf and NaN preserved).
+float f16_to_f32(uint16_t h);
+float bf16_to_f32(uint16_t h);
+// Parses a safetensors dtype name ("F32", ...); false when unknown.
+bool parse_dtype_name(const std::string& s, DType* out);
 
 }  // namespace tp

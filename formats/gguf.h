@@ -6,6 +6,7 @@
 #include <functional>
 #include <memory>
 #include <string>
+#include <unordered_map>
 #include <utility>
 #include <vector>
 
@@ -92,6 +93,7 @@ private:
     uint64_t data_offset_ = 0;
     std::vector<std::pair<std::string, GGUFValue>> kv_;
     std::vector<GGUFTensorInfo> tensors_;
+    std::unordered_map<std::string, size_t> kv_index_, tensor_index_;  // name -> position in kv_ / tensors_
 };
 
 // Collects metadata and tensors, then writes the file in one pass through tp::AtomicFile (temporary file + rename).
@@ -120,6 +122,7 @@ private:
     std::vector<std::pair<std::string, GGUFValue>> kv_;
     std::vector<Pending> tensors_;
     uint32_t alignment_ = 32;
+    std::unordered_map<std::string, size_t> tensor_index_;  // name -> position in tensors_
 };
 
 }  // namespace tp

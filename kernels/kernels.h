@@ -22,6 +22,7 @@ const CpuFeatures& cpu_features();
 enum class Isa { Scalar = 0, AVX2 = 1, AVX512 = 2 };
 const char* isa_name(Isa isa);
 Isa best_isa();                 // from cpu_features(); honours env THINKPROPRIO_ISA=scalar|avx2|avx512 (capped)
+bool isa_supported(Isa isa);    // the CPU (and OS) can run this ISA's kernels; Scalar always
 Isa active_isa();               // what the dispatch uses now
 void set_active_isa(Isa isa);   // tests and bench; throws tp::Error when the CPU lacks it
 

@@ -1,0 +1,72 @@
+// The converter pipeline (issue 3): a FLOWER / ThinkProprio checkpoint (safetensors or PyTorch zip) -> one GGUF file
+// laid out as docs/gguf-layout.md says. Steps:
+//   1. open the checkpoint (mapped); with `ema`, take callbacks.EMA.ema_weights mapped to the state-dict keys by
+//      order (spec 5), with a shape check per entry
+//   2. rename: --map FILE ("old new" per line) first, then FLOWER's historical spellings (converter/name_table.h)
+//   3. configuration: --config FILE > <checkpoint>.config.json > safetensors __metadata__.config > Lightning
+//      hyper_parameters; defaults for missing keys; unknown keys are warnings; informational keys are reported;
+//      then --stats FILE overrides the proprio statistics; mode = ThinkProprio iff selector.* tensors exist
+//      (a config that says otherwise is an error)
+//   4. classify every source key (mapped / alias / dropped / error), check every tensor's shape against the config
+//      (errors name the config key), require every required tensor
+//   5. measure every tensor's conversion error (first pass over the data; values must be finite), then write the
+//      GGUF file streaming tensor by tensor from the mapping (second pass), with the precomputed pre.* tables
+// Every error is a tp::Error naming the file and the tensor or key; no output (and no temporary) file is left behind.
+#pragma once
+#include <cstdint>
+#include <cstdio>
+#include <map>
+#include <string>
+#include <vector>
+
+#include "formats/ggml_types.h"
+#include "runtime/config.h"
+
+namespace tp {
+
+struct ConvertOptions {
+    std::string input;
+    std::string output;
+    GGMLType type = GGMLType::F32;         // 2-D weight matrices
+    GGMLType embed_type = GGMLType::Q8_0;  // the shared word embedding
+    std::string config_path;     // --config
+    std::string stats_path;      // --stats
+    std::string tokenizer_path;  // --tokenizer (default: tokenizer.json beside the checkpoint)
+    std::string map_path;        // --map
+    bool ema = false;            // use the EMA weights
+    bool allow_unknown = false;  // unknown source keys: warn and drop instead of failing
+    bool quiet = false;          // no output but errors
+    bool verbose = false;        // one line per converted tensor
+    bool progress = false;       // progress bar on stderr (the CLI sets it when stderr is a terminal)
+};
+
+struct ConvertedTensor {
+    std::string gguf, source;
+    GGMLType type = GGMLType::F32;
+    std::vector<int64_t> shape;  // PyTorch order, as stored in the file
+    double rel_rmse = 0.0;       // RMSE / RMS(tensor)
+    double rel_max_abs = 0.0;    // max |error| / RMS(tensor)
+    std::string fallback;        // non-empty: why the requested type was not used
+};
+
+struct ConvertReport {
+    ModelConfig cfg;
+    std::string config_source;  // where the configuration came from ("defaults" when none)
+    std::vector<std::string> warnings;
+    std::vector<ConvertedTensor> tensors;  // from the source, in file order
+    std::vector<std::string> dropped;      // source keys
+    std::map<std::string, int> dropped_groups;
+    size_t n_precomputed = 0;
+    int64_t n_params = 0;   // elements of all tensors in the file
+    uint64_t bytes = 0;     // size of the output file
+    double seconds = 0.0;
+    double peak_rss_mib = 0.0;
+};
+
+GGMLType convert_type_from_name(const std::string& name);  // f32 f16 bf16 q8_0 q4_0; throws naming the text
+
+// Runs the pipeline. Messages (warnings, the tables, the summary) go to `log` unless opt.quiet; the progress bar
+// goes to stderr when opt.progress.
+ConvertReport convert_checkpoint(const ConvertOptions& opt, std::FILE* log);
+
+}  // namespace tp

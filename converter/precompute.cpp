@@ -1,0 +1,100 @@
+// The converter's precomputed tables, made by the runtime's own functions over a partial Model whose weight views
+// point at the source's f32 values, so a table and the run-time computation it replaces agree bit for bit.
+#include "converter/precompute.h"
+
+#include <cstring>
+#include <map>
+
+#include "formats/error.h"
+#include "runtime/action_head.h"
+#include "runtime/model.h"
+#include "runtime/selector.h"
+
+namespace tp {
+
+void add_precomputed_tables(const ModelConfig& cfg,
+                            const std::function<std::vector<float>(const std::string&)>& get_f32, GGUFWriter& w) {
+    auto model = Model::partial(cfg);
+    Model& m = *model;
+    std::map<std::string, std::vector<float>> store;  // keeps the f32 copies alive while the tables are computed
+    auto view = [&](const std::string& name, std::vector<int64_t> shape) {
+        std::vector<float>& v = store[name];
+        v = get_f32(name);
+        int64_t n = 1;
+        for (int64_t d : shape) n *= d;
+        if (static_cast<int64_t>(v.size()) != n)
+            fail("precompute: tensor '", name, "' has ", v.size(), " values, expected ", n);
+        Tensor t;
+        t.name = name;
+        t.type = GGMLType::F32;
+        t.shape = std::move(shape);
+        t.data = v.data();
+        return t;
+    };
+    const int A = cfg.dit_dim, F = cfg.freq_emb_size, R = cfg.lora_dim, D = cfg.text_d;
+    ActionWeights& a = m.action;
+    a.t_fc1_w = view("a.t_embd.fc1.weight", {A, F});
+    a.t_fc1_b = view("a.t_embd.fc1.bias", {A});
+    a.t_fc2_w = view("a.t_embd.fc2.weight", {A, A});
+    a.t_fc2_b = view("a.t_embd.fc2.bias", {A});
+    a.f_fc1_w = view("a.f_embd.fc1.weight", {A, F});
+    a.f_fc1_b = view("a.f_embd.fc1.bias", {A});
+    a.f_fc2_w = view("a.f_embd.fc2.weight", {A, A});
+    a.f_fc2_b = view("a.f_embd.fc2.bias", {A});
+    a.adaln_global = view("a.adaln_global.weight", {9 * A, A});
+    a.blocks.resize(cfg.dit_layers);
+    for (int b = 0; b < cfg.dit_layers; ++b) {
+        const std::string p = "a.blk." + std::to_string(b) + ".";
+        a.blocks[b].ada_down_w = view(p + "ada_down.weight", {R, A});
+        a.blocks[b].ada_down_b = view(p + "ada_down.bias", {R});
+        a.blocks[b].ada_up_w = view(p + "ada_up.weight", {6 * A, R});
+        a.blocks[b].ada_up_b = view(p + "ada_up.bias", {6 * A});
+    }
+
+    // Default grid t = 1, 0.75, 0.5, 0.25 (as the Euler sampler computes it: (n - i) / n in f32)
+    const int n = cfg.num_sampling_steps;
+    std::vector<float> grid;
+    for (int i = 0; i < n; ++i) grid.push_back(static_cast<float>(n - i) / static_cast<float>(n));
+    const int T = static_cast<int>(grid.size());
+
+    std::vector<float> freq(A);
+    frequency_condition(m, freq.data(), nullptr);
+    std::vector<float> cond(static_cast<size_t>(T) * A);
+    std::vector<std::vector<float>> mods(cfg.dit_layers, std::vector<float>(static_cast<size_t>(T) * 6 * A));
+    TimeConditioning tc;
+    for (int g = 0; g < T; ++g) {
+        compute_time_conditioning(m, grid[g], freq.data(), tc, nullptr);
+        std::memcpy(&cond[static_cast<size_t>(g) * A], tc.cond.data(), sizeof(float) * A);
+        for (int b = 0; b < cfg.dit_layers; ++b)
+            std::memcpy(&mods[b][static_cast<size_t>(g) * 6 * A], &tc.mods[static_cast<size_t>(b) * 6 * A],
+                        sizeof(float) * 6 * A);
+    }
+    std::vector<GGUFValue> grid_values;
+    for (float t : grid) grid_values.push_back(GGUFValue::f32(t));
+    w.set("thinkproprio.precomputed.t_grid", GGUFValue::arr(GGUFType::FLOAT32, grid_values));
+    // GGUF dims are ne0 first: a PyTorch [rows, cols] table is {cols, rows}.
+    w.add_tensor_copy("pre.freq_cond", GGMLType::F32, {A}, freq.data());
+    w.add_tensor_copy("pre.cond", GGMLType::F32, {A, T}, cond.data());
+    for (int b = 0; b < cfg.dit_layers; ++b)
+        w.add_tensor_copy("pre.blk." + std::to_string(b) + ".mod", GGMLType::F32, {6 * A, T}, mods[b].data());
+
+    if (!cfg.flower_mode) {
+        // Normalised proprio guidance rows for every bin: rms(tok_embd[V - 1 - b]) * prop.guide_norm.
+        std::vector<float> embd = get_f32("t.tok_embd");
+        if (static_cast<int64_t>(embd.size()) != static_cast<int64_t>(cfg.vocab_rows) * D)
+            fail("precompute: t.tok_embd has ", embd.size(), " values, expected ", cfg.vocab_rows, " x ", D);
+        std::vector<float> norm_w = get_f32("s.prop.guide_norm.weight");
+        if (!norm_w.empty() && static_cast<int>(norm_w.size()) != D)
+            fail("precompute: s.prop.guide_norm.weight has ", norm_w.size(), " values, expected ", D);
+        std::vector<float> table(static_cast<size_t>(cfg.n_bins) * D);
+        for (int b = 0; b < cfg.n_bins; ++b) {
+            const int id = cfg.vocab_V - 1 - b;
+            if (id < 0 || id >= cfg.vocab_rows) fail("precompute: proprio token id ", id, " outside the vocabulary");
+            selector_guide_rows(&embd[static_cast<size_t>(id) * D], 1, D, norm_w.empty() ? nullptr : norm_w.data(),
+                                1e-6, &table[static_cast<size_t>(b) * D]);
+        }
+        w.add_tensor_copy("pre.prop_guide", GGMLType::F32, {D, cfg.n_bins}, table.data());
+    }
+}
+
+}  // namespace tp

@@ -1,0 +1,44 @@
+// FLOWER's action head (spec 3): a flow transformer that predicts the velocity v(z, t) of a 10 x 7 action chunk,
+// conditioned on the VLM features through cross-attention and on t through AdaLN modulation.
+// Everything that depends only on the features (cross-attention keys / values) is built once per chunk in
+// ActionContext; everything that depends only on t (time embedding, all modulation vectors) comes from the
+// converter's precomputed tables when t is on the table's grid, else is computed with the same code.
+#pragma once
+#include <vector>
+
+#include "kernels/kernels.h"
+#include "runtime/model.h"
+
+namespace tp {
+
+// The t-only conditioning: c(t) [A] and, per block, the six modulation vectors (shift_msa, scale_msa, gate_msa,
+// shift_mlp, scale_mlp, gate_mlp), each [A], already summed with the global AdaLN chunks.
+struct TimeConditioning {
+    std::vector<float> cond;  // [A]
+    std::vector<float> mods;  // [layers, 6, A]
+};
+
+void frequency_condition(const Model& m, float* out /*A*/, ThreadPool* pool);  // LN0(frequency_embedder(3.0))
+// Computes from the raw weights (ignores the precomputed tables). freq_cond: LN0(frequency_embedder(3.0)).
+void compute_time_conditioning(const Model& m, float t, const float* freq_cond, TimeConditioning& out,
+                               ThreadPool* pool);
+// Uses the precomputed row when t equals a grid time exactly, else compute_time_conditioning.
+void time_conditioning(const Model& m, float t, TimeConditioning& out, ThreadPool* pool);
+
+struct ActionContext {
+    int n_tokens = 0;
+    std::vector<float> context;                 // cond_linear(RmsNorm(features)) [N, A]
+    std::vector<std::vector<float>> keys, vals; // per block: RmsNorm_k(k_proj(context)) and v_proj(context) [N, A]
+};
+
+void action_context(const Model& m, const float* features, int N, ActionContext& ctx, ThreadPool* pool);
+
+struct ActionScratch {
+    std::vector<float> x, h, qkv, q, k, v, attn, tmp, gate, up, scores;
+};
+
+// v = f(z, t): z and v are [act_window, action_dim].
+void flow_velocity(const Model& m, const ActionContext& ctx, const TimeConditioning& tc, const float* z, float* v,
+                   ActionScratch& s, ThreadPool* pool);
+
+}  // namespace tp

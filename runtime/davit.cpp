@@ -1,0 +1,255 @@
+// DaViT forward pass, top to bottom: patch conv -> (spatial block, channel block) x depth, for each stage.
+#include "runtime/davit.h"
+
+#include <cmath>
+#include <cstring>
+
+#include "formats/error.h"
+
+namespace tp {
+
+void conv2d_im2col(const float* x, bool x_is_chw, int H, int W, int Cin, const Tensor& weight, const Tensor& bias,
+                   int k, int stride, int pad, std::vector<float>& col, float* y, int& Ho, int& Wo, ThreadPool* pool) {
+    Ho = (H + 2 * pad - k) / stride + 1;
+    Wo = (W + 2 * pad - k) / stride + 1;
+    const int K = Cin * k * k;
+    col.resize(static_cast<size_t>(Ho) * Wo * K);
+    // Column order (ci, ky, kx) matches the PyTorch weight layout [Cout, Cin, k, k] flattened.
+    for (int oy = 0; oy < Ho; ++oy) {
+        for (int ox = 0; ox < Wo; ++ox) {
+            float* c = &col[(static_cast<size_t>(oy) * Wo + ox) * K];
+            for (int ci = 0; ci < Cin; ++ci) {
+                for (int ky = 0; ky < k; ++ky) {
+                    const int iy = oy * stride - pad + ky;
+                    for (int kx = 0; kx < k; ++kx) {
+                        const int ix = ox * stride - pad + kx;
+                        float v = 0.0f;
+                        if (iy >= 0 && iy < H && ix >= 0 && ix < W)
+                            v = x_is_chw ? x[(static_cast<size_t>(ci) * H + iy) * W + ix]
+                                         : x[(static_cast<size_t>(iy) * W + ix) * Cin + ci];
+                        c[(ci * k + ky) * k + kx] = v;
+                    }
+                }
+            }
+        }
+    }
+    linear(col.data(), static_cast<int64_t>(Ho) * Wo, weight, &bias, y, pool);
+}
+
+void depthwise_conv3x3(const float* x, int H, int W, int C, const float* w, const float* b, float* y) {
+    for (int h = 0; h < H; ++h) {
+        for (int wx = 0; wx < W; ++wx) {
+            float* out = y + (static_cast<size_t>(h) * W + wx) * C;
+            for (int c = 0; c < C; ++c) out[c] = b[c];
+            for (int ky = 0; ky < 3; ++ky) {
+                const int iy = h + ky - 1;
+                if (iy < 0 || iy >= H) continue;
+                for (int kx = 0; kx < 3; ++kx) {
+                    const int ix = wx + kx - 1;
+                    if (ix < 0 || ix >= W) continue;
+                    const float* in = x + (static_cast<size_t>(iy) * W + ix) * C;
+                    for (int c = 0; c < C; ++c) out[c] += w[c * 9 + ky * 3 + kx] * in[c];
+                }
+            }
+        }
+    }
+}
+
+namespace {
+
+// x += dwconv3x3(x)
+void dwconv_residual(float* x, int H, int W, int C, const DavitSubBlock&, const Tensor& w, const Tensor& b,
+                     std::vector<float>& tmp) {
+    const size_t n = static_cast<size_t>(H) * W * C;
+    tmp.resize(n);
+    depthwise_conv3x3(x, H, W, C, w.f32(), b.f32(), tmp.data());
+    add_inplace(x, tmp.data(), static_cast<int64_t>(n));
+}
+
+// Single-head attention of nq queries over nk keys (rows of length hd, row strides given), out[nq, hd] (stride
+// ldo). Scores in `scores` (nq * nk). q is expected pre-scaled.
+void attention_head(const float* q, int ldq, const float* k, int ldk, const float* v, int ldv, int nq, int nk, int hd,
+                    float* out, int ldo, float* scores) {
+    for (int i = 0; i < nq; ++i) {
+        float* srow = scores + static_cast<size_t>(i) * nk;
+        const float* qi = q + static_cast<size_t>(i) * ldq;
+        for (int j = 0; j < nk; ++j) {
+            const float* kj = k + static_cast<size_t>(j) * ldk;
+            float acc = 0.0f;
+            for (int d = 0; d < hd; ++d) acc += qi[d] * kj[d];
+            srow[j] = acc;
+        }
+        softmax_row(srow, nk);
+        float* oi = out + static_cast<size_t>(i) * ldo;
+        for (int d = 0; d < hd; ++d) oi[d] = 0.0f;
+        for (int j = 0; j < nk; ++j) {
+            const float p = srow[j];
+            const float* vj = v + static_cast<size_t>(j) * ldv;
+            for (int d = 0; d < hd; ++d) oi[d] += p * vj[d];
+        }
+    }
+}
+
+// x += WindowAttention(LN(x)): zero padding to multiples of the window AFTER the norm, no mask (spec 1.2).
+void window_attention_residual(float* x, int H, int W, int C, int heads, int ws, const DavitSubBlock& b,
+                               DavitScratch& s, ThreadPool* pool, double eps) {
+    const int Hp = (H + ws - 1) / ws * ws, Wp = (W + ws - 1) / ws * ws;
+    const int nwy = Hp / ws, nwx = Wp / ws, nw = nwy * nwx, N = ws * ws, hd = C / heads;
+    // Normalised tokens gathered window by window (padded positions stay zero).
+    s.win.assign(static_cast<size_t>(nw) * N * C, 0.0f);
+    s.t0.resize(static_cast<size_t>(H) * W * C);
+    layer_norm_to(x, s.t0.data(), static_cast<int64_t>(H) * W, C, b.attn_norm_w.f32(), b.attn_norm_b.f32(), eps);
+    for (int h = 0; h < H; ++h)
+        for (int w = 0; w < W; ++w) {
+            const int wi = (h / ws) * nwx + (w / ws), ti = (h % ws) * ws + (w % ws);
+            std::memcpy(&s.win[(static_cast<size_t>(wi) * N + ti) * C], &s.t0[(static_cast<size_t>(h) * W + w) * C],
+                        sizeof(float) * C);
+        }
+    s.qkv.resize(static_cast<size_t>(nw) * N * 3 * C);
+    linear(s.win.data(), static_cast<int64_t>(nw) * N, b.attn_qkv_w, &b.attn_qkv_b, s.qkv.data(), pool);
+    const float scale = 1.0f / std::sqrt(static_cast<float>(hd));
+    // Attention output goes straight back to the (cropped) token grid, in s.t0.
+    const int n_tasks = nw * heads;
+    const int n_workers = pool ? pool->size() : 1;
+    s.attn.resize(static_cast<size_t>(n_workers) * (N * N + N * hd));
+    auto task = [&](int64_t begin, int64_t end, int worker) {
+        float* scores = &s.attn[static_cast<size_t>(worker) * (N * N + N * hd)];
+        float* qbuf = scores + static_cast<size_t>(N) * N;
+        for (int64_t t = begin; t < end; ++t) {
+            const int wi = static_cast<int>(t / heads), hh = static_cast<int>(t % heads);
+            const float* base = &s.qkv[static_cast<size_t>(wi) * N * 3 * C];
+            for (int i = 0; i < N; ++i)
+                for (int d = 0; d < hd; ++d) qbuf[i * hd + d] = base[static_cast<size_t>(i) * 3 * C + hh * hd + d] * scale;
+            // Output rows of this window/head are written into win (now free) at [wi, i, hh*hd + d].
+            attention_head(qbuf, hd, base + C + hh * hd, 3 * C, base + 2 * C + hh * hd, 3 * C, N, N, hd,
+                           &s.win[static_cast<size_t>(wi) * N * C + hh * hd], C, scores);
+        }
+    };
+    if (pool)
+        pool->parallel_for(n_tasks, task);
+    else
+        task(0, n_tasks, 0);
+    // Reverse windows and crop the padding, then project.
+    for (int h = 0; h < H; ++h)
+        for (int w = 0; w < W; ++w) {
+            const int wi = (h / ws) * nwx + (w / ws), ti = (h % ws) * ws + (w % ws);
+            std::memcpy(&s.t0[(static_cast<size_t>(h) * W + w) * C], &s.win[(static_cast<size_t>(wi) * N + ti) * C],
+                        sizeof(float) * C);
+        }
+    s.t1.resize(static_cast<size_t>(H) * W * C);
+    linear(s.t0.data(), static_cast<int64_t>(H) * W, b.attn_out_w, &b.attn_out_b, s.t1.data(), pool);
+    add_inplace(x, s.t1.data(), static_cast<int64_t>(H) * W * C);
+}
+
+// x += ChannelAttention(LN(x)): per group, a (C/G x C/G) attention over channels, q scaled by N^-0.5 (spec 1.2).
+void channel_attention_residual(float* x, int n_tok, int C, int groups, const DavitSubBlock& b, DavitScratch& s,
+                                ThreadPool* pool, double eps) {
+    const int cg = C / groups;
+    s.t0.resize(static_cast<size_t>(n_tok) * C);
+    layer_norm_to(x, s.t0.data(), n_tok, C, b.attn_norm_w.f32(), b.attn_norm_b.f32(), eps);
+    s.qkv.resize(static_cast<size_t>(n_tok) * 3 * C);
+    linear(s.t0.data(), n_tok, b.attn_qkv_w, &b.attn_qkv_b, s.qkv.data(), pool);
+    const float scale = 1.0f / std::sqrt(static_cast<float>(n_tok));
+    const int n_workers = pool ? pool->size() : 1;
+    s.attn.resize(static_cast<size_t>(n_workers) * cg * cg);
+    auto task = [&](int64_t begin, int64_t end, int worker) {
+        float* A = &s.attn[static_cast<size_t>(worker) * cg * cg];
+        for (int64_t g = begin; g < end; ++g) {
+            const float* q = &s.qkv[g * cg];
+            const float* k = &s.qkv[C + g * cg];
+            const float* v = &s.qkv[2 * C + g * cg];
+            // A[a][c] = sum_n (q[n][a] * scale) k[n][c]
+            for (int a = 0; a < cg * cg; ++a) A[a] = 0.0f;
+            for (int n = 0; n < n_tok; ++n) {
+                const float* qn = q + static_cast<size_t>(n) * 3 * C;
+                const float* kn = k + static_cast<size_t>(n) * 3 * C;
+                for (int a = 0; a < cg; ++a) {
+                    const float qa = qn[a] * scale;
+                    float* Arow = A + a * cg;
+                    for (int c = 0; c < cg; ++c) Arow[c] += qa * kn[c];
+                }
+            }
+            for (int a = 0; a < cg; ++a) softmax_row(A + a * cg, cg);
+            // out[n][a] = sum_c A[a][c] v[n][c]
+            for (int n = 0; n < n_tok; ++n) {
+                const float* vn = v + static_cast<size_t>(n) * 3 * C;
+                float* o = &s.t0[static_cast<size_t>(n) * C + g * cg];
+                for (int a = 0; a < cg; ++a) {
+                    const float* Arow = A + a * cg;
+                    float acc = 0.0f;
+                    for (int c = 0; c < cg; ++c) acc += Arow[c] * vn[c];
+                    o[a] = acc;
+                }
+            }
+        }
+    };
+    if (pool)
+        pool->parallel_for(groups, task);
+    else
+        task(0, groups, 0);
+    s.t1.resize(static_cast<size_t>(n_tok) * C);
+    linear(s.t0.data(), n_tok, b.attn_out_w, &b.attn_out_b, s.t1.data(), pool);
+    add_inplace(x, s.t1.data(), static_cast<int64_t>(n_tok) * C);
+}
+
+// x += fc2(GELU(fc1(LN(x))))
+void mlp_residual(float* x, int n_tok, int C, const DavitSubBlock& b, DavitScratch& s, ThreadPool* pool, double eps) {
+    const int hidden = static_cast<int>(b.ffn_up_w.shape[0]);
+    s.t0.resize(static_cast<size_t>(n_tok) * C);
+    layer_norm_to(x, s.t0.data(), n_tok, C, b.ffn_norm_w.f32(), b.ffn_norm_b.f32(), eps);
+    s.qkv.resize(static_cast<size_t>(n_tok) * hidden);
+    linear(s.t0.data(), n_tok, b.ffn_up_w, &b.ffn_up_b, s.qkv.data(), pool);
+    gelu_erf(s.qkv.data(), static_cast<int64_t>(n_tok) * hidden);
+    s.t1.resize(static_cast<size_t>(n_tok) * C);
+    linear(s.qkv.data(), n_tok, b.ffn_down_w, &b.ffn_down_b, s.t1.data(), pool);
+    add_inplace(x, s.t1.data(), static_cast<int64_t>(n_tok) * C);
+}
+
+}  // namespace
+
+void davit_forward(const Model& m, const float* pixels, int H, int W, DavitScratch& s, ThreadPool* pool,
+                   std::vector<float>& out, int& out_h, int& out_w) {
+    const ModelConfig& c = m.config();
+    const double eps = c.eps_ln;
+    int h = H, w = W, cin = 3;
+    for (int st = 0; st < c.n_stages(); ++st) {
+        const DavitStage& S = m.vision.stages[st];
+        const int C = c.davit_dims[st];
+        const int k = c.patch_size[st], stride = c.patch_stride[st], pad = c.patch_padding[st];
+        const float* in = pixels;
+        if (st > 0) {
+            // tokens (h*w, cin); pre-norm applies before the conv when patch_prenorm
+            if (c.patch_prenorm[st]) layer_norm(s.x.data(), static_cast<int64_t>(h) * w, cin, S.norm_w.f32(), S.norm_b.f32(), eps);
+            s.y.swap(s.x);
+            in = s.y.data();
+        } else if (c.patch_prenorm[st]) {
+            fail(m.path(), ": patch_prenorm on stage 0 (an image input) is not supported");
+        }
+        const int Ho = (h + 2 * pad - k) / stride + 1, Wo = (w + 2 * pad - k) / stride + 1;
+        if (Ho <= 0 || Wo <= 0) fail("image of ", H, "x", W, " px is too small for DaViT stage ", st);
+        s.x.resize(static_cast<size_t>(Ho) * Wo * C);
+        int ho, wo;
+        conv2d_im2col(in, st == 0, h, w, cin, S.conv_w, S.conv_b, k, stride, pad, s.col, s.x.data(), ho, wo, pool);
+        h = ho;
+        w = wo;
+        if (!c.patch_prenorm[st]) layer_norm(s.x.data(), static_cast<int64_t>(h) * w, C, S.norm_w.f32(), S.norm_b.f32(), eps);
+        for (int j = 0; j < c.davit_depths[st]; ++j) {
+            const DavitSubBlock& sp = S.spatial[j];
+            dwconv_residual(s.x.data(), h, w, C, sp, sp.dw1_w, sp.dw1_b, s.t1);
+            window_attention_residual(s.x.data(), h, w, C, c.davit_heads[st], c.window_size, sp, s, pool, eps);
+            dwconv_residual(s.x.data(), h, w, C, sp, sp.dw2_w, sp.dw2_b, s.t1);
+            mlp_residual(s.x.data(), h * w, C, sp, s, pool, eps);
+            const DavitSubBlock& ch = S.channel[j];
+            dwconv_residual(s.x.data(), h, w, C, ch, ch.dw1_w, ch.dw1_b, s.t1);
+            channel_attention_residual(s.x.data(), h * w, C, c.davit_groups[st], ch, s, pool, eps);
+            dwconv_residual(s.x.data(), h, w, C, ch, ch.dw2_w, ch.dw2_b, s.t1);
+            mlp_residual(s.x.data(), h * w, C, ch, s, pool, eps);
+        }
+        cin = C;
+    }
+    out.assign(s.x.begin(), s.x.begin() + static_cast<size_t>(h) * w * cin);
+    out_h = h;
+    out_w = w;
+}
+
+}  // namespace tp

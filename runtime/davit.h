@@ -1,0 +1,26 @@
+// DaViT vision tower (Florence-2), spec 1.2: per stage a patch convolution, then `depth` pairs of a spatial block
+// (window attention) and a channel block (channel attention). Output: the stage-3 tokens, row-major over the grid.
+#pragma once
+#include <vector>
+
+#include "kernels/kernels.h"
+#include "runtime/model.h"
+
+namespace tp {
+
+// Buffers reused across calls (sized on first use; later calls of the same image size allocate nothing).
+struct DavitScratch {
+    std::vector<float> x, y, t0, t1, col, qkv, attn, win;
+};
+
+// pixels: 3 x H x W (CHW), CLIP-normalised. Writes out = [h * w, C_last] and the grid size.
+void davit_forward(const Model& m, const float* pixels, int H, int W, DavitScratch& s, ThreadPool* pool,
+                   std::vector<float>& out, int& out_h, int& out_w);
+
+// Exposed for tests: y[Ho*Wo, Cout] = conv2d(x) for an HWC (tokens) or CHW input.
+void conv2d_im2col(const float* x, bool x_is_chw, int H, int W, int Cin, const Tensor& weight, const Tensor& bias,
+                   int k, int stride, int pad, std::vector<float>& col, float* y, int& Ho, int& Wo, ThreadPool* pool);
+// y = depthwise 3x3 conv (padding 1) of HWC tokens x, with bias.
+void depthwise_conv3x3(const float* x, int H, int W, int C, const float* w, const float* b, float* y);
+
+}  // namespace tp

@@ -1,0 +1,23 @@
+// The Florence-2 (BART-large-like) text encoder, spec 1.4: learned positions (row p + 2), layernorm_embedding,
+// then post-LN layers: h = LN(h + SelfAttn(h)); h = LN(h + fc2(GELU(fc1(h)))). All tokens attend to all tokens.
+#pragma once
+#include <vector>
+
+#include "kernels/kernels.h"
+#include "runtime/model.h"
+
+namespace tp {
+
+struct EncoderScratch {
+    std::vector<float> q, k, v, attn, t0, hidden, scores;
+};
+
+// x: [N, D] input sequence (before positions); replaced by the encoder output.
+void encoder_forward(const Model& m, float* x, int N, EncoderScratch& s, ThreadPool* pool);
+
+// Multi-head softmax attention over rows: q [nq, heads*hd] (pre-scaled), k/v [nk, heads*hd], out [nq, heads*hd].
+// causal: query i sees keys j <= i. Parallel over heads; deterministic for any thread count.
+void multi_head_attention(const float* q, const float* k, const float* v, int nq, int nk, int heads, int hd,
+                          bool causal, float* out, std::vector<float>& scores, ThreadPool* pool);
+
+}  // namespace tp

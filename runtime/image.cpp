@@ -1,0 +1,121 @@
+#include "runtime/image.h"
+
+#include <algorithm>
+#include <cmath>
+
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+
+#include "formats/error.h"
+
+namespace tp {
+
+RgbImage load_image(const std::string& path) {
+    cv::Mat m = cv::imread(path, cv::IMREAD_COLOR);  // grey -> 3 channels, alpha dropped, BGR order
+    if (m.empty()) fail(path, ": cannot read image (missing file or unsupported format)");
+    if (m.depth() != CV_8U) fail(path, ": only 8-bit images are supported");
+    cv::Mat rgb;
+    cv::cvtColor(m, rgb, cv::COLOR_BGR2RGB);
+    RgbImage img;
+    img.width = rgb.cols;
+    img.height = rgb.rows;
+    img.rgb.resize(static_cast<size_t>(img.width) * img.height * 3);
+    for (int y = 0; y < img.height; ++y)
+        std::copy(rgb.ptr<uint8_t>(y), rgb.ptr<uint8_t>(y) + img.width * 3, img.rgb.begin() + static_cast<size_t>(y) * img.width * 3);
+    return img;
+}
+
+namespace {
+
+// Tap positions and normalised weights of PyTorch's antialiased bilinear filter for one axis.
+struct AxisTaps {
+    std::vector<int> start, count;
+    std::vector<float> weights;  // count[i] weights at offset i * max_taps
+    int max_taps = 0;
+};
+
+AxisTaps compute_taps(int in_size, int out_size) {
+    AxisTaps t;
+    const double scale = static_cast<double>(in_size) / out_size;
+    const double support = scale >= 1.0 ? scale : 1.0;  // bilinear: interp_size / 2 = 1, widened when shrinking
+    const double invscale = scale >= 1.0 ? 1.0 / scale : 1.0;
+    t.max_taps = static_cast<int>(std::ceil(support)) * 2 + 1;
+    t.start.resize(out_size);
+    t.count.resize(out_size);
+    t.weights.assign(static_cast<size_t>(out_size) * t.max_taps, 0.0f);
+    for (int i = 0; i < out_size; ++i) {
+        const double center = scale * (i + 0.5);
+        const int xmin = std::max(static_cast<int>(center - support + 0.5), 0);
+        const int xsize = std::min(static_cast<int>(center + support + 0.5), in_size) - xmin;
+        double total = 0.0;
+        std::vector<double> w(std::max(xsize, 0));
+        for (int j = 0; j < xsize; ++j) {
+            const double x = (j + xmin - center + 0.5) * invscale;
+            w[j] = std::max(0.0, 1.0 - std::fabs(x));
+            total += w[j];
+        }
+        t.start[i] = xmin;
+        t.count[i] = std::min(xsize, t.max_taps);
+        for (int j = 0; j < t.count[i]; ++j)
+            t.weights[static_cast<size_t>(i) * t.max_taps + j] = static_cast<float>(total > 0 ? w[j] / total : 0.0);
+    }
+    return t;
+}
+
+uint8_t round_to_u8(float v) {
+    float r = std::nearbyint(v);  // default rounding mode: half to even, as torch.round
+    return static_cast<uint8_t>(std::min(255.0f, std::max(0.0f, r)));
+}
+
+}  // namespace
+
+RgbImage resize_antialias(const uint8_t* rgb, int width, int height, int out_width, int out_height) {
+    RgbImage out;
+    out.width = out_width;
+    out.height = out_height;
+    out.rgb.resize(static_cast<size_t>(out_width) * out_height * 3);
+    const AxisTaps tx = compute_taps(width, out_width), ty = compute_taps(height, out_height);
+    // width pass (float), then height pass, then round: the order torch's separable kernel uses
+    std::vector<float> tmp(static_cast<size_t>(height) * out_width * 3);
+    for (int y = 0; y < height; ++y)
+        for (int x = 0; x < out_width; ++x)
+            for (int ch = 0; ch < 3; ++ch) {
+                float acc = 0.0f;
+                const float* w = &tx.weights[static_cast<size_t>(x) * tx.max_taps];
+                for (int j = 0; j < tx.count[x]; ++j)
+                    acc += w[j] * rgb[(static_cast<size_t>(y) * width + tx.start[x] + j) * 3 + ch];
+                tmp[(static_cast<size_t>(y) * out_width + x) * 3 + ch] = acc;
+            }
+    for (int y = 0; y < out_height; ++y)
+        for (int x = 0; x < out_width; ++x)
+            for (int ch = 0; ch < 3; ++ch) {
+                float acc = 0.0f;
+                const float* w = &ty.weights[static_cast<size_t>(y) * ty.max_taps];
+                for (int j = 0; j < ty.count[y]; ++j)
+                    acc += w[j] * tmp[(static_cast<size_t>(ty.start[y] + j) * out_width + x) * 3 + ch];
+                out.rgb[(static_cast<size_t>(y) * out_width + x) * 3 + ch] = round_to_u8(acc);
+            }
+    return out;
+}
+
+void prepare_image(const uint8_t* rgb, int width, int height, int size, const std::string& what,
+                   std::vector<float>& chw) {
+    if (!rgb || width <= 0 || height <= 0) fail(what, ": empty image");
+    if (width != height)
+        fail(what, ": image is ", width, "x", height, " px; the model needs a square image (Florence-2 asserts a "
+             "square token grid), crop or pad it to square first");
+    RgbImage resized;
+    const uint8_t* src = rgb;
+    if (width != size) {
+        resized = resize_antialias(rgb, width, height, size, size);
+        src = resized.rgb.data();
+    }
+    static const float mean[3] = {0.48145466f, 0.4578275f, 0.40821073f};
+    static const float stdv[3] = {0.26862954f, 0.26130258f, 0.27577711f};
+    chw.resize(static_cast<size_t>(3) * size * size);
+    for (int ch = 0; ch < 3; ++ch)
+        for (int i = 0; i < size * size; ++i)
+            chw[static_cast<size_t>(ch) * size * size + i] = (src[static_cast<size_t>(i) * 3 + ch] / 255.0f - mean[ch]) / stdv[ch];
+}
+
+}  // namespace tp

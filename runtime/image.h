@@ -1,0 +1,28 @@
+// Image input (spec 2): decode (OpenCV), resize the way FLOWER's torchvision Resize(size, antialias=True) does on a
+// uint8 image (separable antialiased bilinear, width pass then height pass, rounded back to uint8), then /255 and the
+// CLIP mean / std, giving the 3 x S x S float input of the vision tower.
+#pragma once
+#include <cstdint>
+#include <string>
+#include <vector>
+
+namespace tp {
+
+struct RgbImage {
+    int width = 0, height = 0;
+    std::vector<uint8_t> rgb;  // height x width x 3, RGB order
+};
+
+// Decodes PNG / JPEG / anything OpenCV reads; grey images become RGB, alpha is dropped. Errors name the path.
+RgbImage load_image(const std::string& path);
+
+// torchvision-style antialiased bilinear resize of an RGB uint8 image (align_corners = False), result rounded to
+// uint8 (round half to even, as torch.round) like torchvision does for uint8 tensors.
+RgbImage resize_antialias(const uint8_t* rgb, int width, int height, int out_width, int out_height);
+
+// Resize to size x size when needed (square inputs only: Florence-2 needs a square grid), /255, CLIP-normalise.
+// chw receives 3 * size * size floats. `what` names the input in errors ("static image").
+void prepare_image(const uint8_t* rgb, int width, int height, int size, const std::string& what,
+                   std::vector<float>& chw);
+
+}  // namespace tp

@@ -1,0 +1,99 @@
+// The loaded model: a typed, read-only view over a memory-mapped GGUF file (weights are used in place), its
+// configuration and tokenizer. Shared by every context; all per-run buffers live in PolicyState (runtime/policy.h).
+#pragma once
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "formats/gguf.h"
+#include "runtime/config.h"
+#include "runtime/ops.h"
+#include "runtime/tokenizer.h"
+
+namespace tp {
+
+// One DaViT sub-block (spatial or channel): dwconv residual, attention, dwconv residual, MLP (spec 1.2).
+struct DavitSubBlock {
+    Tensor dw1_w, dw1_b, attn_norm_w, attn_norm_b, attn_qkv_w, attn_qkv_b, attn_out_w, attn_out_b;
+    Tensor dw2_w, dw2_b, ffn_norm_w, ffn_norm_b, ffn_up_w, ffn_up_b, ffn_down_w, ffn_down_b;
+};
+
+struct DavitStage {
+    Tensor conv_w, conv_b, norm_w, norm_b;  // patch conv and its LayerNorm (before the conv when prenorm)
+    std::vector<DavitSubBlock> spatial, channel;  // depth entries each; run as spatial[j] then channel[j]
+};
+
+struct VisionWeights {
+    std::vector<DavitStage> stages;
+    Tensor pos_row, pos_col, temporal, proj_w, proj_norm_w, proj_norm_b;
+};
+
+struct EncoderLayerWeights {
+    Tensor q_w, q_b, k_w, k_b, v_w, v_b, out_w, out_b, attn_norm_w, attn_norm_b;
+    Tensor up_w, up_b, down_w, down_b, ffn_norm_w, ffn_norm_b;
+};
+
+struct TextWeights {
+    Tensor tok_embd, flow_embd, pos_embd, embd_norm_w, embd_norm_b;
+    std::vector<EncoderLayerWeights> layers;
+};
+
+struct SelectorWeights {
+    Tensor visual_norm, lang_guide_norm, lang_query_norm, prop_guide_norm, prop_query_norm;  // absent = weight 1
+    Tensor ctx_proj_w, ctx_proj_b;
+    Tensor prop_guide_table;  // pre.prop_guide [n_bins, D]; absent = computed from tok_embd at run time
+};
+
+struct DitBlockWeights {
+    Tensor norm1, norm2, norm3;
+    Tensor sa_qkv, sa_out, sa_q_norm, sa_k_norm, rope_cos, rope_sin;
+    Tensor ca_q, ca_k, ca_v, ca_out, ca_q_norm, ca_k_norm;
+    Tensor ffn_gate, ffn_up, ffn_down;
+    Tensor ada_down_w, ada_down_b, ada_up_w, ada_up_b;
+    Tensor pre_mod;  // pre.blk.{b}.mod [T, 6 * dim] for the precomputed time grid (absent = compute)
+};
+
+struct ActionWeights {
+    Tensor cond_norm, cond_proj;
+    Tensor t_fc1_w, t_fc1_b, t_fc2_w, t_fc2_b;
+    Tensor f_fc1_w, f_fc1_b, f_fc2_w, f_fc2_b;
+    Tensor adaln_global;
+    Tensor enc_fc1_w, enc_fc1_b, enc_fc2_w, enc_fc2_b, dec_w, dec_b;
+    std::vector<DitBlockWeights> blocks;
+    // precomputed (absent = compute at run time)
+    Tensor pre_freq_cond, pre_cond;
+    std::vector<float> t_grid;
+};
+
+class Model {
+public:
+    // Opens and validates the file: every tensor the config needs is present with the expected shape and a type
+    // the kernels support. Errors name the file and the tensor or key.
+    static std::unique_ptr<Model> load(const std::string& path);
+
+    // A model with only a configuration and no file, whose public weight views the caller fills (the converter
+    // uses it to compute the precomputed tables with the runtime's own code).
+    static std::unique_ptr<Model> partial(const ModelConfig& cfg);
+
+    const std::string& path() const;
+    const ModelConfig& config() const { return cfg_; }
+    const GGUFReader& gguf() const { return *gguf_; }
+    const Tokenizer& tokenizer() const { return *tokenizer_; }
+    const std::string& prompt_template() const { return prompt_template_; }
+    bool has_selector() const { return !cfg_.flower_mode; }
+    int flow_token_id() const { return flow_token_id_; }
+
+    VisionWeights vision;
+    TextWeights text;
+    SelectorWeights selector;
+    ActionWeights action;
+
+private:
+    std::unique_ptr<GGUFReader> gguf_;
+    ModelConfig cfg_;
+    std::unique_ptr<Tokenizer> tokenizer_;
+    std::string prompt_template_;
+    int flow_token_id_ = 51289;
+};
+
+}  // namespace tp

@@ -1,0 +1,115 @@
+#include "runtime/ops.h"
+
+#include <cmath>
+#include <cstring>
+
+#include "formats/error.h"
+
+namespace tp {
+
+int64_t Tensor::numel() const {
+    int64_t n = 1;
+    for (int64_t d : shape) n *= d;
+    return n;
+}
+
+const float* Tensor::f32() const {
+    if (!data) fail("tensor '", name, "' is absent");
+    if (type != GGMLType::F32) fail("tensor '", name, "' must be f32, file has ", ggml_type_name(type));
+    return static_cast<const float*>(data);
+}
+
+WeightRef Tensor::matrix() const {
+    if (!data) fail("tensor '", name, "' is absent");
+    if (shape.size() < 2) fail("tensor '", name, "' is not a matrix");
+    WeightRef w;
+    w.type = type;
+    w.data = data;
+    w.rows = shape[0];
+    w.cols = numel() / shape[0];
+    return w;
+}
+
+void Tensor::row_f32(int64_t r, float* dst) const {
+    if (!data) fail("tensor '", name, "' is absent");
+    if (shape.size() != 2 || r < 0 || r >= shape[0]) fail("tensor '", name, "': row ", r, " out of range");
+    const int64_t cols = shape[1];
+    const size_t row_bytes = ggml_row_size(type, cols);
+    const uint8_t* src = static_cast<const uint8_t*>(data) + static_cast<size_t>(r) * row_bytes;
+    if (type == GGMLType::F32)
+        std::memcpy(dst, src, sizeof(float) * cols);
+    else
+        dequantize_row_ref(type, src, dst, cols);
+}
+
+void linear(const float* x, int64_t M, const Tensor& W, const Tensor* bias, float* y, ThreadPool* pool) {
+    WeightRef w = W.matrix();
+    const float* b = (bias && bias->present()) ? bias->f32() : nullptr;
+    matmul(x, M, w.cols, w, b, y, w.rows, pool);
+}
+
+void layer_norm_to(const float* x, float* y, int64_t rows, int64_t dim, const float* w, const float* b, double eps) {
+    for (int64_t r = 0; r < rows; ++r) {
+        const float* xr = x + r * dim;
+        float* yr = y + r * dim;
+        double mean = 0.0;
+        for (int64_t i = 0; i < dim; ++i) mean += xr[i];
+        mean /= dim;
+        double var = 0.0;
+        for (int64_t i = 0; i < dim; ++i) {
+            double d = xr[i] - mean;
+            var += d * d;
+        }
+        var /= dim;
+        const double inv = 1.0 / std::sqrt(var + eps);
+        for (int64_t i = 0; i < dim; ++i) {
+            double v = (xr[i] - mean) * inv;
+            if (w) v *= w[i];
+            if (b) v += b[i];
+            yr[i] = static_cast<float>(v);
+        }
+    }
+}
+
+void layer_norm(float* x, int64_t rows, int64_t dim, const float* w, const float* b, double eps) {
+    layer_norm_to(x, x, rows, dim, w, b, eps);
+}
+
+void rms_norm_to(const float* x, float* y, int64_t rows, int64_t dim, const float* w, double eps) {
+    for (int64_t r = 0; r < rows; ++r) {
+        const float* xr = x + r * dim;
+        float* yr = y + r * dim;
+        double ss = 0.0;
+        for (int64_t i = 0; i < dim; ++i) ss += static_cast<double>(xr[i]) * xr[i];
+        const double inv = 1.0 / std::sqrt(ss / dim + eps);
+        for (int64_t i = 0; i < dim; ++i) yr[i] = static_cast<float>(xr[i] * inv * (w ? w[i] : 1.0f));
+    }
+}
+
+void layer_norm0(float* x, int64_t dim, double eps) { layer_norm_to(x, x, 1, dim, nullptr, nullptr, eps); }
+
+void gelu_erf(float* x, int64_t n) {
+    for (int64_t i = 0; i < n; ++i) x[i] = 0.5f * x[i] * (1.0f + std::erf(x[i] * 0.70710678118654752f));
+}
+
+void silu(float* x, int64_t n) {
+    for (int64_t i = 0; i < n; ++i) x[i] = x[i] / (1.0f + std::exp(-x[i]));
+}
+
+void softmax_row(float* x, int64_t n) {
+    float mx = x[0];
+    for (int64_t i = 1; i < n; ++i) mx = x[i] > mx ? x[i] : mx;
+    double sum = 0.0;
+    for (int64_t i = 0; i < n; ++i) {
+        x[i] = std::exp(x[i] - mx);
+        sum += x[i];
+    }
+    const float inv = static_cast<float>(1.0 / sum);
+    for (int64_t i = 0; i < n; ++i) x[i] *= inv;
+}
+
+void add_inplace(float* y, const float* x, int64_t n) {
+    for (int64_t i = 0; i < n; ++i) y[i] += x[i];
+}
+
+}  // namespace tp

@@ -1,0 +1,46 @@
+// Row-wise building blocks shared by the stages: norms, activations, softmax, linear layers, embedding rows.
+// Written plainly; the heavy lifting (matrix products) goes through kernels/ matmul. Norm statistics are
+// accumulated in double so the f32 path stays close to the float64 reference.
+#pragma once
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include "formats/ggml_types.h"
+#include "kernels/kernels.h"
+
+namespace tp {
+
+// A tensor inside the mapped GGUF file: type, PyTorch-order shape, pointer to its bytes. data == nullptr means the
+// tensor is absent (optional tensors, e.g. selector norms that default to 1).
+struct Tensor {
+    std::string name;
+    GGMLType type = GGMLType::F32;
+    std::vector<int64_t> shape;
+    const void* data = nullptr;
+
+    bool present() const { return data != nullptr; }
+    int64_t numel() const;
+    const float* f32() const;      // throws naming the tensor unless type is F32
+    WeightRef matrix() const;      // a 2-D (or 4-D conv, flattened to [out, rest]) weight for matmul
+    // Row r of a 2-D table as f32 (dequantized when the table is quantized).
+    void row_f32(int64_t r, float* dst) const;
+};
+
+// y = x W^T + b for M rows (x: M x in, y: M x out). bias may be absent.
+void linear(const float* x, int64_t M, const Tensor& W, const Tensor* bias, float* y, ThreadPool* pool);
+
+void layer_norm(float* x, int64_t rows, int64_t dim, const float* w, const float* b, double eps);
+void layer_norm_to(const float* x, float* y, int64_t rows, int64_t dim, const float* w, const float* b, double eps);
+// y = x / sqrt(mean(x^2) + eps) * w (w may be null = 1).
+void rms_norm_to(const float* x, float* y, int64_t rows, int64_t dim, const float* w, double eps);
+// FLOWER's stateless_norm: (v - mean) / sqrt(var_biased + eps), no affine.
+void layer_norm0(float* x, int64_t dim, double eps);
+
+void gelu_erf(float* x, int64_t n);  // exact GELU: 0.5 x (1 + erf(x / sqrt 2))
+void silu(float* x, int64_t n);
+void softmax_row(float* x, int64_t n);
+
+void add_inplace(float* y, const float* x, int64_t n);
+
+}  // namespace tp

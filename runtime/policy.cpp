@@ -1,0 +1,196 @@
+// The whole control step, like llama2.c's forward(): read it top to bottom.
+#include "runtime/policy.h"
+
+#include <chrono>
+#include <cmath>
+#include <cstring>
+
+#include "formats/error.h"
+#include "runtime/image.h"
+#include "runtime/image_tokens.h"
+#include "runtime/proprio.h"
+#include "runtime/sampler.h"
+
+namespace tp {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+double ms_since(Clock::time_point t0) {
+    return std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
+}
+
+std::string strip(const std::string& s) {
+    const char* ws = " \t\n\r\f\v";
+    size_t b = s.find_first_not_of(ws);
+    if (b == std::string::npos) return "";
+    size_t e = s.find_last_not_of(ws);
+    return s.substr(b, e - b + 1);
+}
+
+void embed_rows(const Tensor& table, const std::vector<int32_t>& ids, int D, std::vector<float>& out) {
+    out.resize(ids.size() * static_cast<size_t>(D));
+    for (size_t i = 0; i < ids.size(); ++i) table.row_f32(ids[i], &out[i * D]);
+}
+
+}  // namespace
+
+std::string build_prompt(const Model& m, const std::string& instruction) {
+    std::string p = m.prompt_template();
+    const std::string key = "{instruction}";
+    p.replace(p.find(key), key.size(), instruction);
+    return strip(p);
+}
+
+PolicyState::PolicyState(const Model& m, int n_threads) : pool_(n_threads < 1 ? 1 : n_threads) { (void)m; }
+
+void policy_predict(const Model& m, PolicyState& st, const Observation& obs, const PolicyOptions& opt,
+                    PolicyResult& out) {
+    const ModelConfig& c = m.config();
+    ThreadPool* pool = &st.pool();
+    const auto t_start = Clock::now();
+    const int size = opt.image_size > 0 ? opt.image_size : c.image_size;
+    const int D = c.text_d, n_act = c.act_window * c.action_dim;
+    const bool keep = opt.keep_intermediates;
+
+    // ---- 1. inputs: proprio ids, prompt ids, images
+    if (!m.has_selector() && !obs.proprio.empty() && static_cast<int>(obs.proprio.size()) != c.d_q)
+        fail("proprio: expected ", c.d_q, " values, got ", obs.proprio.size());
+    std::vector<int> bins;
+    if (m.has_selector()) out.proprio_ids = proprio_token_ids(c, obs.proprio, &bins);
+    else out.proprio_ids.clear();
+    out.token_ids = m.tokenizer().encode(build_prompt(m, obs.instruction), c.max_text_length);
+
+    const int views = 2;
+    const uint8_t* rgb[views] = {obs.static_rgb, obs.gripper_rgb};
+    const int widths[views] = {obs.static_width, obs.gripper_width};
+    const int heights[views] = {obs.static_height, obs.gripper_height};
+    const char* names[views] = {"static image", "gripper image"};
+
+    // ---- 2. vision tower per view -> visual tokens H_v = [static | gripper]
+    int tokens_per_view = 0;
+    double t_pre = 0, t_vision = 0;
+    for (int v = 0; v < views; ++v) {
+        auto t0 = Clock::now();
+        prepare_image(rgb[v], widths[v], heights[v], size, names[v], st.pixels);
+        t_pre += ms_since(t0);
+        t0 = Clock::now();
+        int gh = 0, gw = 0;
+        davit_forward(m, st.pixels.data(), size, size, st.davit, pool, st.grid_tokens, gh, gw);
+        if (v == 0 && keep) {
+            out.pixel_static = st.pixels;
+            out.davit_static = st.grid_tokens;
+            out.davit_grid = gh;
+        }
+        tokens_per_view = 1 + gh * gw;
+        st.visual.resize(static_cast<size_t>(views) * tokens_per_view * D);
+        image_tokens(m, st.grid_tokens.data(), gh, gw, st.pooled, &st.visual[static_cast<size_t>(v) * tokens_per_view * D],
+                     pool);
+        t_vision += ms_since(t0);
+    }
+    const int Nv = views * tokens_per_view;
+    out.n_visual_tokens = Nv;
+    out.timings.preprocess = t_pre;
+    out.timings.vision = t_vision;
+
+    // ---- 3. text and proprio embeddings, selector, encoder sequence (spec 9.6 / 9.7)
+    auto t0 = Clock::now();
+    embed_rows(m.text.tok_embd, out.token_ids, D, st.text_embd);
+    const int L = static_cast<int>(out.token_ids.size());
+    const int n_prop = static_cast<int>(out.proprio_ids.size());
+    std::vector<float> flow(D);
+    if (m.text.flow_embd.present())
+        std::memcpy(flow.data(), m.text.flow_embd.f32(), sizeof(float) * D);
+    else
+        m.text.tok_embd.row_f32(m.flow_token_id(), flow.data());
+
+    st.sequence.clear();
+    auto append = [&](const float* rows, int n) { st.sequence.insert(st.sequence.end(), rows, rows + static_cast<size_t>(n) * D); };
+    if (m.has_selector()) {
+        embed_rows(m.text.tok_embd, out.proprio_ids, D, st.prop_embd);
+        st.prop_guide.resize(static_cast<size_t>(n_prop) * D);
+        if (m.selector.prop_guide_table.present()) {
+            for (int k = 0; k < n_prop; ++k)
+                std::memcpy(&st.prop_guide[static_cast<size_t>(k) * D],
+                            m.selector.prop_guide_table.f32() + static_cast<size_t>(bins[k]) * D, sizeof(float) * D);
+        } else {
+            const float* w = m.selector.prop_guide_norm.present() ? m.selector.prop_guide_norm.f32() : nullptr;
+            selector_guide_rows(st.prop_embd.data(), n_prop, D, w, 1e-6, st.prop_guide.data());
+        }
+        selector_select(m, st.visual.data(), Nv, st.text_embd.data(), L, st.prop_guide.data(), n_prop, st.selection, pool);
+        out.kept_lang = st.selection.kept_lang;
+        out.kept_prop = st.selection.kept_prop;
+        out.kept = st.selection.kept;
+        out.lang_only = st.selection.lang_only;
+        out.prop_only = st.selection.prop_only;
+        out.both = st.selection.both;
+        out.timings.selector = ms_since(t0);
+        for (int j : out.kept) append(&st.visual[static_cast<size_t>(j) * D], 1);
+        append(st.selection.ctx.data(), 1);
+        append(flow.data(), 1);
+        append(st.prop_embd.data(), n_prop);
+        append(st.text_embd.data(), L);
+    } else {
+        out.kept_lang.clear();
+        out.kept_prop.clear();
+        out.kept.clear();
+        for (int j = 0; j < Nv; ++j) out.kept.push_back(j);
+        out.lang_only = out.prop_only = out.both = 0;
+        out.timings.selector = 0;
+        append(st.visual.data(), Nv);
+        append(flow.data(), 1);
+        append(st.text_embd.data(), L);
+    }
+    const int N = static_cast<int>(st.sequence.size() / D);
+    out.n_encoder_tokens = N;
+    if (keep) {
+        out.visual_tokens = st.visual;
+        out.encoder_input = st.sequence;
+        out.selector_lang_argmax = m.has_selector() ? st.selection.lang_argmax : std::vector<int>();
+        out.selector_prop_argmax = m.has_selector() ? st.selection.prop_argmax : std::vector<int>();
+        out.context_token = m.has_selector() ? st.selection.ctx : std::vector<float>();
+    }
+
+    // ---- 4. BART encoder
+    t0 = Clock::now();
+    encoder_forward(m, st.sequence.data(), N, st.encoder, pool);
+    out.timings.encoder = ms_since(t0);
+    if (keep) out.encoder_output = st.sequence;
+
+    // ---- 5. action head: context once per chunk, then the sampler
+    t0 = Clock::now();
+    action_context(m, st.sequence.data(), N, st.action_ctx, pool);
+    if (keep) out.context = st.action_ctx.context;
+    st.z.resize(n_act);
+    if (obs.noise)
+        std::memcpy(st.z.data(), obs.noise, sizeof(float) * n_act);
+    else
+        gaussian_noise(obs.seed, st.z.data(), n_act);
+    for (int i = 0; i < n_act; ++i)
+        if (!std::isfinite(st.z[i])) fail("noise: value at index ", i, " is not finite");
+    if (keep) out.noise = st.z;
+    const int steps = opt.n_steps > 0 ? opt.n_steps : c.num_sampling_steps;
+    VelocityFn velocity = [&](const float* z, float t, float* v) {
+        time_conditioning(m, t, st.time_cond, pool);
+        flow_velocity(m, st.action_ctx, st.time_cond, z, v, st.action, pool);
+    };
+    euler_sample(velocity, st.z.data(), n_act, steps, keep ? &out.velocities : nullptr);
+    out.actions_preclamp = st.z;
+    out.actions.resize(n_act);
+    for (int i = 0; i < n_act; ++i) out.actions[i] = st.z[i] < -1.0f ? -1.0f : (st.z[i] > 1.0f ? 1.0f : st.z[i]);
+    out.timings.action = ms_since(t0);
+    out.timings.total = ms_since(t_start);
+}
+
+void policy_predict_batch(const Model& m, PolicyState& st, const std::vector<Observation>& obs,
+                          const PolicyOptions& opt, std::vector<PolicyResult>& out) {
+    out.resize(obs.size());
+    for (size_t i = 0; i < obs.size(); ++i) {
+        try {
+            policy_predict(m, st, obs[i], opt, out[i]);
+        } catch (const Error& e) {
+            fail("observation ", i, ": ", e.what());
+        }
+    }
+}
+
+}  // namespace tp

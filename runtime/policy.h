@@ -1,0 +1,85 @@
+// One control step, top to bottom: two camera images, an instruction and a robot state -> a 10 x 7 action chunk.
+// The loaded Model is read-only and shared; every buffer a step writes lives in PolicyState, created once and
+// reused, so repeated steps allocate nothing new once sizes are known.
+#pragma once
+#include <cstdint>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "kernels/kernels.h"
+#include "runtime/action_head.h"
+#include "runtime/davit.h"
+#include "runtime/encoder.h"
+#include "runtime/model.h"
+#include "runtime/selector.h"
+
+namespace tp {
+
+struct Observation {
+    const uint8_t* static_rgb = nullptr;  // height x width x 3, RGB
+    int static_width = 0, static_height = 0;
+    const uint8_t* gripper_rgb = nullptr;
+    int gripper_width = 0, gripper_height = 0;
+    std::string instruction;
+    std::vector<double> proprio;          // d_q raw values (ignored in FLOWER mode)
+    const float* noise = nullptr;         // act_window x action_dim initial z at t = 1; null: drawn from seed
+    uint64_t seed = 0;
+};
+
+struct PolicyOptions {
+    int image_size = 0;      // 0: the model's image_size; else images are brought to this size (e.g. 112)
+    int n_steps = 0;         // 0: the model's num_sampling_steps
+    bool keep_intermediates = false;  // fill the debug fields of PolicyResult (for --dump and tests)
+};
+
+struct StageTimings {
+    double preprocess = 0, vision = 0, selector = 0, encoder = 0, action = 0, total = 0;  // milliseconds
+};
+
+struct PolicyResult {
+    std::vector<float> actions, actions_preclamp;  // act_window x action_dim
+    std::vector<int> kept_lang, kept_prop, kept;   // indices into the N_v visual tokens (static view first)
+    int lang_only = 0, prop_only = 0, both = 0;
+    std::vector<int32_t> token_ids, proprio_ids;
+    int n_visual_tokens = 0, n_encoder_tokens = 0;
+    StageTimings timings;
+    // intermediates (keep_intermediates)
+    std::vector<float> noise, pixel_static, davit_static, visual_tokens, context_token, encoder_input,
+        encoder_output, context;
+    std::vector<int> selector_lang_argmax, selector_prop_argmax;
+    std::vector<std::vector<float>> velocities;
+    int davit_grid = 0;
+};
+
+class PolicyState {
+public:
+    PolicyState(const Model& m, int n_threads);
+    ThreadPool& pool() { return pool_; }
+
+    // buffers
+    DavitScratch davit;
+    EncoderScratch encoder;
+    ActionScratch action;
+    ActionContext action_ctx;
+    TimeConditioning time_cond;
+    SelectorResult selection;
+    std::vector<float> pixels, grid_tokens, pooled, visual, text_embd, prop_embd, prop_guide, sequence, z;
+
+private:
+    ThreadPool pool_;
+};
+
+// Validates the observation (image sizes and channels, proprio length and finiteness) and runs the step.
+void policy_predict(const Model& m, PolicyState& st, const Observation& obs, const PolicyOptions& opt,
+                    PolicyResult& out);
+
+// B observations, each exactly as a single call (FLOWER pads a batch's prompts with unmasked <pad> tokens, which
+// makes its results depend on the batch; here every observation keeps its own sequence length).
+void policy_predict_batch(const Model& m, PolicyState& st, const std::vector<Observation>& obs,
+                          const PolicyOptions& opt, std::vector<PolicyResult>& out);
+
+// The FLOWER prompt for an instruction (template from the model metadata, outer whitespace stripped).
+std::string build_prompt(const Model& m, const std::string& instruction);
+
+}  // namespace tp

@@ -1,0 +1,14 @@
+// Proprioceptive tokens (spec 9.2): normalise, clip, bin, and map bin b to the vocabulary id V - 1 - b.
+#pragma once
+#include <cstdint>
+#include <vector>
+
+#include "runtime/config.h"
+
+namespace tp {
+
+// Throws tp::Error naming the index for NaN / Inf values and the expected length for a wrong-length vector.
+// bins (optional) receives b_k.
+std::vector<int32_t> proprio_token_ids(const ModelConfig& c, const std::vector<double>& q, std::vector<int>* bins);
+
+}  // namespace tp

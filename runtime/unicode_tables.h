@@ -1,0 +1,27 @@
+// Code-point classes for the byte-level BPE pre-tokenizer (runtime/tokenizer.cpp). The tables in
+// unicode_tables.cpp are generated from Hugging Face tokenizers by tests/reference/tokenizer/make_unicode_tables.mjs,
+// so they follow Oniguruma's \p{L}, \p{N} and \s (White_Space) exactly as the library applies them.
+#pragma once
+#include <cstddef>
+#include <cstdint>
+
+namespace tp {
+namespace unicode {
+
+struct CodepointRange {
+    uint32_t lo, hi;  // inclusive
+};
+
+extern const CodepointRange kLetterRanges[];
+extern const size_t kLetterRanges_count;
+extern const CodepointRange kNumberRanges[];
+extern const size_t kNumberRanges_count;
+extern const CodepointRange kSpaceRanges[];
+extern const size_t kSpaceRanges_count;
+
+bool is_letter(uint32_t cp);      // \p{L}
+bool is_number(uint32_t cp);      // \p{N}
+bool is_whitespace(uint32_t cp);  // \s = White_Space (also Rust's char::is_whitespace)
+
+}  // namespace unicode
+}  // namespace tp

@@ -1,0 +1,349 @@
+// Kernels: CPU features / ISA selection, and matmul for every weight type on every ISA this CPU runs, against the
+// scalar reference (error bound relative to sum |x||w| * K * eps), plus bitwise determinism over thread counts.
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <cstdlib>
+#include <cstring>
+#include <random>
+#include <string>
+#include <vector>
+
+#include "formats/error.h"
+#include "kernels/kernels.h"
+
+namespace {
+
+using tp::GGMLType;
+using tp::Isa;
+
+const GGMLType kTypes[] = {GGMLType::F32, GGMLType::F16, GGMLType::BF16, GGMLType::Q8_0, GGMLType::Q4_0};
+
+std::vector<Isa> supported_isas() {
+    std::vector<Isa> v;
+    for (Isa i : {Isa::Scalar, Isa::AVX2, Isa::AVX512})
+        if (tp::isa_supported(i)) v.push_back(i);
+    return v;
+}
+
+bool is_block(GGMLType t) { return t == GGMLType::Q8_0 || t == GGMLType::Q4_0; }
+
+// Restores the process's active ISA after a test that switches it.
+struct IsaGuard {
+    Isa saved = tp::active_isa();
+    ~IsaGuard() { tp::set_active_isa(saved); }
+};
+
+struct Weights {
+    GGMLType type;
+    int64_t N, K;
+    std::vector<uint8_t> bytes;
+    std::vector<float> deq;  // reference dequantisation, N x K
+    tp::WeightRef ref() const { return {type, bytes.data(), N, K}; }
+};
+
+Weights make_weights(GGMLType t, int64_t N, int64_t K, std::mt19937& rng, float scale = 1.0f) {
+    Weights w{t, N, K, {}, {}};
+    std::normal_distribution<float> nd(0.0f, scale);
+    const size_t stride = tp::ggml_row_size(t, K);
+    w.bytes.resize(stride * size_t(N) + 1);
+    w.deq.resize(size_t(N * K));
+    std::vector<float> row(static_cast<size_t>(K));
+    for (int64_t n = 0; n < N; ++n) {
+        for (auto& v : row) v = nd(rng);
+        if (K > 0) {
+            tp::quantize_row_ref(t, row.data(), w.bytes.data() + size_t(n) * stride, K);
+            tp::dequantize_row_ref(t, w.bytes.data() + size_t(n) * stride, w.deq.data() + n * K, K);
+        }
+    }
+    return w;
+}
+
+std::vector<float> randv(size_t n, std::mt19937& rng, float scale = 1.0f) {
+    std::normal_distribution<float> nd(0.0f, scale);
+    std::vector<float> v(n);
+    for (auto& x : v) x = nd(rng);
+    return v;
+}
+
+const float kSentinel = -12345.678f;
+
+struct Problem {
+    int64_t M, N, K, ldx, ldy;
+    std::vector<float> x, bias;
+    Weights w;
+    bool with_bias;
+};
+
+Problem make_problem(GGMLType t, int64_t M, int64_t N, int64_t K, bool with_bias, int64_t pad_x, int64_t pad_y,
+                     uint32_t seed) {
+    std::mt19937 rng(seed);
+    Problem p{M, N, K, K + pad_x, N + pad_y, {}, {}, make_weights(t, N, K, rng), with_bias};
+    p.x = randv(size_t(M * p.ldx), rng);
+    p.bias = randv(size_t(N), rng);
+    return p;
+}
+
+std::vector<float> run(const Problem& p, tp::ThreadPool* pool) {
+    std::vector<float> y(size_t(p.M * p.ldy), kSentinel);
+    tp::matmul(p.x.data(), p.M, p.ldx, p.w.ref(), p.with_bias ? p.bias.data() : nullptr, y.data(), p.ldy, pool);
+    return y;
+}
+
+// |y - ref| <= 2 K eps (sum_k |x_k w_k| + |bias|) per element (both sides have error <= K eps sum |.|), and the
+// padding between rows of y is untouched.
+void check_against_ref(const Problem& p, const std::vector<float>& y, const std::string& what) {
+    std::vector<float> yr(size_t(p.M * p.ldy), kSentinel);
+    tp::matmul_ref(p.x.data(), p.M, p.ldx, p.w.ref(), p.with_bias ? p.bias.data() : nullptr, yr.data(), p.ldy);
+    const double eps = std::numeric_limits<float>::epsilon();
+    int bad = 0;
+    for (int64_t m = 0; m < p.M; ++m) {
+        for (int64_t n = 0; n < p.N; ++n) {
+            double mag = p.with_bias ? std::fabs(p.bias[size_t(n)]) : 0.0;
+            for (int64_t k = 0; k < p.K; ++k)
+                mag += std::fabs(double(p.x[size_t(m * p.ldx + k)]) * p.w.deq[size_t(n * p.K + k)]);
+            const double tol = 2.0 * double(p.K + 1) * eps * mag + 1e-30;
+            const double got = y[size_t(m * p.ldy + n)], want = yr[size_t(m * p.ldy + n)];
+            if (!(std::fabs(got - want) <= tol) && bad++ < 5)
+                ADD_FAILURE() << what << ": y[" << m << "," << n << "] = " << got << ", ref " << want << ", tol "
+                              << tol;
+        }
+        for (int64_t n = p.N; n < p.ldy; ++n)
+            if (y[size_t(m * p.ldy + n)] != kSentinel && bad++ < 5)
+                ADD_FAILURE() << what << ": padding y[" << m << "," << n << "] was written";
+    }
+}
+
+std::string describe(Isa isa, GGMLType t, int64_t M, int64_t N, int64_t K, bool bias) {
+    return std::string(tp::isa_name(isa)) + " " + tp::ggml_type_name(t) + " M=" + std::to_string(M) +
+           " N=" + std::to_string(N) + " K=" + std::to_string(K) + (bias ? " bias" : "");
+}
+
+// ----------------------------------------------------------------------------------------------------------------
+
+TEST(CpuFeatures, DescribeAndBestIsa) {
+    const tp::CpuFeatures& f = tp::cpu_features();
+    EXPECT_FALSE(f.describe().empty());
+    if (f.avx2) {
+        EXPECT_TRUE(f.avx);
+    }
+    if (f.avx512bw || f.avx512vl || f.avx512dq) {
+        EXPECT_TRUE(f.avx512f);
+    }
+    EXPECT_TRUE(tp::isa_supported(Isa::Scalar));
+    EXPECT_TRUE(tp::isa_supported(tp::best_isa()));
+    EXPECT_STREQ(tp::isa_name(Isa::Scalar), "scalar");
+    EXPECT_STREQ(tp::isa_name(Isa::AVX2), "avx2");
+    EXPECT_STREQ(tp::isa_name(Isa::AVX512), "avx512");
+    std::printf("cpu: %s; best isa: %s\n", f.describe().c_str(), tp::isa_name(tp::best_isa()));
+}
+
+TEST(CpuFeatures, EnvOverrideIsCapped) {
+    const char* old = std::getenv("THINKPROPRIO_ISA");
+    const std::string saved = old ? old : "";
+    const Isa hw = [] {
+        unsetenv("THINKPROPRIO_ISA");
+        return tp::best_isa();
+    }();
+    setenv("THINKPROPRIO_ISA", "scalar", 1);
+    EXPECT_EQ(tp::best_isa(), Isa::Scalar);
+    setenv("THINKPROPRIO_ISA", "AVX2", 1);
+    EXPECT_EQ(tp::best_isa(), int(hw) >= int(Isa::AVX2) ? Isa::AVX2 : hw);
+    setenv("THINKPROPRIO_ISA", "avx512", 1);
+    EXPECT_EQ(tp::best_isa(), hw);  // capped at what the CPU has
+    setenv("THINKPROPRIO_ISA", "auto", 1);
+    EXPECT_EQ(tp::best_isa(), hw);
+    setenv("THINKPROPRIO_ISA", "sse9", 1);
+    try {
+        tp::best_isa();
+        ADD_FAILURE() << "no error for THINKPROPRIO_ISA=sse9";
+    } catch (const tp::Error& e) {
+        EXPECT_NE(std::string(e.what()).find("sse9"), std::string::npos);
+    }
+    if (old) setenv("THINKPROPRIO_ISA", saved.c_str(), 1);
+    else unsetenv("THINKPROPRIO_ISA");
+}
+
+TEST(CpuFeatures, SetActiveIsa) {
+    IsaGuard guard;
+    for (Isa i : {Isa::Scalar, Isa::AVX2, Isa::AVX512}) {
+        if (tp::isa_supported(i)) {
+            tp::set_active_isa(i);
+            EXPECT_EQ(tp::active_isa(), i);
+        } else {
+            EXPECT_THROW(tp::set_active_isa(i), tp::Error);
+        }
+    }
+}
+
+// ----------------------------------------------------------------------------------------------------------------
+
+TEST(Matmul, AllTypesIsasAndShapesMatchReference) {
+    IsaGuard guard;
+    struct Shape {
+        int64_t M, N, K;
+    };
+    // Small-M (GEMV) and large-M (GEMM) paths, tile edges in M (MR 4/6/12) and N (NR 8/16/32), several K blocks
+    // (KC 256), more than one N block (NC 512).
+    const std::vector<Shape> block_shapes = {
+        {1, 1, 32},    {1, 37, 64},   {2, 9, 96},    {3, 5, 32},     {5, 17, 128},  {10, 64, 288},
+        {16, 33, 64},  {17, 31, 96},  {23, 47, 320}, {50, 100, 544}, {13, 3, 800},  {197, 70, 64},
+        {40, 600, 96}, {64, 64, 64},  {7, 1, 32},    {25, 1, 64},    {12, 32, 256}, {36, 64, 512}};
+    // Plain types allow any K.
+    const std::vector<Shape> plain_shapes = {
+        {1, 1, 1},    {1, 3, 7},      {2, 5, 15},     {4, 9, 17},   {10, 33, 147}, {16, 1, 300}, {17, 2, 3},
+        {30, 40, 147}, {49, 49, 32}, {64, 144, 33},  {100, 20, 257}, {13, 600, 24}, {3, 7, 513}};
+    for (Isa isa : supported_isas()) {
+        tp::set_active_isa(isa);
+        for (GGMLType t : kTypes) {
+            const auto& shapes = is_block(t) ? block_shapes : plain_shapes;
+            uint32_t seed = 1;
+            for (const Shape& s : shapes) {
+                for (bool bias : {false, true}) {
+                    const int64_t pad_x = bias ? 3 : 0, pad_y = bias ? 0 : 5;
+                    const Problem p = make_problem(t, s.M, s.N, s.K, bias, pad_x, pad_y, seed++);
+                    check_against_ref(p, run(p, nullptr), describe(isa, t, s.M, s.N, s.K, bias));
+                    if (HasFailure()) return;
+                }
+            }
+            if (!is_block(t)) {
+                // Block shapes work for plain types too.
+                for (const Shape& s : block_shapes) {
+                    const Problem p = make_problem(t, s.M, s.N, s.K, true, 1, 2, seed++);
+                    check_against_ref(p, run(p, nullptr), describe(isa, t, s.M, s.N, s.K, true));
+                    if (HasFailure()) return;
+                }
+            }
+        }
+    }
+}
+
+// x = rows of the identity: every path must reproduce the reference dequantisation exactly (this checks the
+// SIMD dequantisers and the packing bit for bit).
+TEST(Matmul, IdentityReproducesDequantisedWeights) {
+    IsaGuard guard;
+    std::mt19937 rng(7);
+    for (Isa isa : supported_isas()) {
+        tp::set_active_isa(isa);
+        for (GGMLType t : kTypes) {
+            for (int64_t M : {int64_t(5), int64_t(64)}) {  // GEMV and GEMM paths
+                const int64_t K = 64, N = 45;
+                const Weights w = make_weights(t, N, K, rng, 3.0f);
+                std::vector<float> x(size_t(M * K), 0.0f);
+                for (int64_t m = 0; m < M; ++m) x[size_t(m * K + (m * 7) % K)] = 1.0f;
+                std::vector<float> y(size_t(M * N));
+                tp::matmul(x.data(), M, K, w.ref(), nullptr, y.data(), N, nullptr);
+                for (int64_t m = 0; m < M; ++m)
+                    for (int64_t n = 0; n < N; ++n)
+                        ASSERT_EQ(y[size_t(m * N + n)], w.deq[size_t(n * K + (m * 7) % K)])
+                            << tp::isa_name(isa) << " " << tp::ggml_type_name(t) << " M=" << M << " m=" << m
+                            << " n=" << n;
+            }
+        }
+    }
+}
+
+TEST(Matmul, BitwiseIdenticalForAnyThreadCount) {
+    IsaGuard guard;
+    struct Shape {
+        int64_t M, N, K;
+    };
+    // Big enough that 2 and 3 threads really split the work (N split, M split and both).
+    const std::vector<Shape> shapes = {{10, 300, 512}, {3, 1000, 256}, {100, 200, 320}, {197, 70, 288},
+                                       {400, 32, 256}, {61, 96, 544},  {16, 517, 96}};
+    tp::ThreadPool p1(1), p2(2), p3(3);
+    for (Isa isa : supported_isas()) {
+        tp::set_active_isa(isa);
+        for (GGMLType t : kTypes) {
+            uint32_t seed = 100;
+            for (const Shape& s : shapes) {
+                const Problem p = make_problem(t, s.M, s.N, s.K, true, 4, 1, seed++);
+                const std::vector<float> y0 = run(p, nullptr);
+                const std::string what = describe(isa, t, s.M, s.N, s.K, true);
+                for (tp::ThreadPool* pool : {&p1, &p2, &p3}) {
+                    const std::vector<float> y = run(p, pool);
+                    ASSERT_EQ(0, std::memcmp(y.data(), y0.data(), y.size() * sizeof(float)))
+                        << what << " differs with " << pool->size() << " threads";
+                }
+                check_against_ref(p, y0, what);
+            }
+        }
+    }
+}
+
+TEST(Matmul, ScalarAndSimdF32AgreeWithinTolerance) {
+    IsaGuard guard;
+    const Problem p = make_problem(GGMLType::F32, 77, 130, 300, true, 0, 0, 42);
+    tp::set_active_isa(Isa::Scalar);
+    const std::vector<float> ys = run(p, nullptr);
+    const double eps = std::numeric_limits<float>::epsilon();
+    for (Isa isa : supported_isas()) {
+        tp::set_active_isa(isa);
+        const std::vector<float> y = run(p, nullptr);
+        for (int64_t m = 0; m < p.M; ++m)
+            for (int64_t n = 0; n < p.N; ++n) {
+                double mag = std::fabs(p.bias[size_t(n)]);
+                for (int64_t k = 0; k < p.K; ++k)
+                    mag += std::fabs(double(p.x[size_t(m * p.K + k)]) * p.w.deq[size_t(n * p.K + k)]);
+                ASSERT_NEAR(y[size_t(m * p.N + n)], ys[size_t(m * p.N + n)], 2.0 * (p.K + 1) * eps * mag)
+                    << tp::isa_name(isa) << " m=" << m << " n=" << n;
+            }
+    }
+}
+
+TEST(Matmul, ZeroSizes) {
+    IsaGuard guard;
+    for (Isa isa : supported_isas()) {
+        tp::set_active_isa(isa);
+        std::vector<float> x(8, 1.0f), bias = {1.5f, -2.0f, 3.0f}, y(6, kSentinel);
+        float w = 0;
+        // K = 0: y = bias (or 0).
+        tp::matmul(x.data(), 2, 0, {GGMLType::F32, &w, 3, 0}, bias.data(), y.data(), 3, nullptr);
+        EXPECT_EQ(y, (std::vector<float>{1.5f, -2.0f, 3.0f, 1.5f, -2.0f, 3.0f}));
+        tp::matmul(x.data(), 2, 0, {GGMLType::F32, &w, 3, 0}, nullptr, y.data(), 3, nullptr);
+        EXPECT_EQ(y, std::vector<float>(6, 0.0f));
+        // M = 0 or N = 0: nothing written.
+        std::fill(y.begin(), y.end(), kSentinel);
+        tp::matmul(x.data(), 0, 4, {GGMLType::F32, x.data(), 2, 4}, nullptr, y.data(), 2, nullptr);
+        tp::matmul(x.data(), 2, 4, {GGMLType::F32, x.data(), 0, 4}, nullptr, y.data(), 2, nullptr);
+        EXPECT_EQ(y, std::vector<float>(6, kSentinel));
+    }
+}
+
+TEST(Matmul, RejectsBadArguments) {
+    std::vector<float> x(64 * 64, 1.0f), y(64 * 64);
+    std::vector<uint8_t> w(64 * 64 * 4);
+    // Block type with K not a multiple of 32.
+    EXPECT_THROW(tp::matmul(x.data(), 2, 48, {GGMLType::Q8_0, w.data(), 4, 48}, nullptr, y.data(), 4, nullptr),
+                 tp::Error);
+    // Types without kernels.
+    EXPECT_THROW(tp::matmul(x.data(), 2, 256, {GGMLType::Q4_K, w.data(), 4, 256}, nullptr, y.data(), 4, nullptr),
+                 tp::Error);
+    // Strides shorter than rows.
+    EXPECT_THROW(tp::matmul(x.data(), 2, 31, {GGMLType::F32, w.data(), 4, 32}, nullptr, y.data(), 4, nullptr),
+                 tp::Error);
+    EXPECT_THROW(tp::matmul(x.data(), 2, 32, {GGMLType::F32, w.data(), 4, 32}, nullptr, y.data(), 3, nullptr),
+                 tp::Error);
+    EXPECT_THROW(tp::matmul(x.data(), -1, 32, {GGMLType::F32, w.data(), 4, 32}, nullptr, y.data(), 4, nullptr),
+                 tp::Error);
+    EXPECT_THROW(tp::matmul(x.data(), 2, 32, {GGMLType::F32, nullptr, 4, 32}, nullptr, y.data(), 4, nullptr),
+                 tp::Error);
+}
+
+TEST(Matmul, LargeValuesAndCancellation) {
+    // Rows that cancel exactly: the f32 paths must give small results, never garbage.
+    IsaGuard guard;
+    for (Isa isa : supported_isas()) {
+        tp::set_active_isa(isa);
+        for (int64_t M : {int64_t(3), int64_t(40)}) {
+            const int64_t K = 64, N = 20;
+            std::vector<float> x(size_t(M * K)), w(size_t(N * K)), y(size_t(M * N));
+            for (int64_t i = 0; i < M * K; ++i) x[size_t(i)] = (i % 2 ? 0x1p60f : -0x1p60f);
+            for (int64_t i = 0; i < N * K; ++i) w[size_t(i)] = 0x1p40f;
+            tp::matmul(x.data(), M, K, {GGMLType::F32, w.data(), N, K}, nullptr, y.data(), N, nullptr);
+            for (float v : y) EXPECT_EQ(v, 0.0f) << tp::isa_name(isa);  // products are powers of two: every partial sum is exact
+        }
+    }
+}
+
+}  // namespace

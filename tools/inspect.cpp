@@ -1,0 +1,278 @@
+// `thinkproprio inspect FILE.gguf [--json] [--no-tensors]`: a GGUF file's header, metadata and tensor table, with
+// size totals. The file is fully validated by GGUFReader first, so a corrupt file gives one error line (exit 1).
+//
+// Text output: long arrays show their first items and the count, long strings are cut (with their byte length),
+// control characters and invalid UTF-8 are escaped. Shapes are PyTorch order (outermost first).
+//
+// --json prints exactly one JSON object:
+//   {"file", "version", "alignment", "data_offset", "file_size",
+//    "metadata": {key: value, ... in file order},
+//    "tensors": [{"name", "type", "shape", "bytes", "offset"}, ...]   (left out with --no-tensors),
+//    "totals": {"tensors", "parameters", "bytes", "bits_per_weight"}}
+// Metadata values: integers and bools as JSON numbers / booleans (uint64 and int64 exactly), floats as numbers
+// (float32 written with the shortest digits that read back to the same float32), non-finite floats as the strings
+// "nan", "inf", "-inf", strings as JSON strings (invalid UTF-8 replaced by U+FFFD). Arrays of at most 16 items are
+// JSON arrays; longer ones are abbreviated as {"type": "array", "element_type": T, "count": N, "head": [first 8]}.
+// "offset" is relative to the data section (as stored in the file); the file offset is data_offset + offset.
+#include <algorithm>
+#include <charconv>
+#include <cmath>
+#include <cstdio>
+#include <cstdlib>
+#include <string>
+#include <vector>
+
+#include <nlohmann/json.hpp>
+
+#include "formats/error.h"
+#include "formats/gguf.h"
+#include "tools/command.h"
+
+namespace {
+
+using tp::GGUFType;
+using tp::GGUFValue;
+using Json = nlohmann::ordered_json;
+
+constexpr size_t kArrayFull = 16;   // arrays of up to this many items are shown whole
+constexpr size_t kArrayHead = 8;    // longer arrays: this many items, then the count
+constexpr size_t kTextString = 96;  // text mode: strings longer than this many bytes are cut
+
+bool is_f32(const GGUFValue& v) { return v.type == GGUFType::FLOAT32; }
+
+// Shortest text that reads back to the same value (float32 values at float32 precision).
+std::string float_text(double v, bool f32) {
+    if (std::isnan(v)) return "nan";
+    if (std::isinf(v)) return v < 0 ? "-inf" : "inf";
+    char buf[64];
+    std::to_chars_result r = f32 ? std::to_chars(buf, buf + sizeof(buf), static_cast<float>(v))
+                                 : std::to_chars(buf, buf + sizeof(buf), v);
+    return std::string(buf, r.ptr);
+}
+
+// Length of the valid UTF-8 sequence at s[i], or 0 when the byte there does not start one.
+size_t utf8_len(const std::string& s, size_t i) {
+    const unsigned char c = static_cast<unsigned char>(s[i]);
+    size_t n;
+    uint32_t cp;
+    if (c < 0x80) return 1;
+    if (c >= 0xC2 && c <= 0xDF) n = 2, cp = c & 0x1F;
+    else if (c >= 0xE0 && c <= 0xEF) n = 3, cp = c & 0x0F;
+    else if (c >= 0xF0 && c <= 0xF4) n = 4, cp = c & 0x07;
+    else return 0;
+    if (i + n > s.size()) return 0;
+    for (size_t k = 1; k < n; k++) {
+        const unsigned char cc = static_cast<unsigned char>(s[i + k]);
+        if ((cc & 0xC0) != 0x80) return 0;
+        cp = (cp << 6) | (cc & 0x3F);
+    }
+    if ((n == 3 && (cp < 0x800 || (cp >= 0xD800 && cp <= 0xDFFF))) || (n == 4 && (cp < 0x10000 || cp > 0x10FFFF)))
+        return 0;
+    return n;
+}
+
+// s with control characters, quotes, backslashes and invalid UTF-8 escaped; cut after about max_bytes (*cut set).
+std::string escape(const std::string& s, size_t max_bytes, bool* cut) {
+    std::string out;
+    size_t i = 0;
+    while (i < s.size() && i < max_bytes) {
+        const unsigned char c = static_cast<unsigned char>(s[i]);
+        const size_t n = utf8_len(s, i);
+        if (c == '"' || c == '\\') {
+            out += '\\';
+            out += static_cast<char>(c);
+        } else if (c == '\n') {
+            out += "\\n";
+        } else if (c == '\t') {
+            out += "\\t";
+        } else if (c == '\r') {
+            out += "\\r";
+        } else if (n == 0 || c < 0x20 || c == 0x7F) {
+            char esc[8];
+            std::snprintf(esc, sizeof(esc), "\\x%02x", c);
+            out += esc;
+        } else {
+            out.append(s, i, n);
+            i += n;
+            continue;
+        }
+        i += 1;
+    }
+    *cut = i < s.size();
+    return out;
+}
+
+// A double-quoted, escaped string; a long one is cut with its full length noted.
+std::string quote(const std::string& s, size_t max_bytes) {
+    bool cut = false;
+    std::string out = "\"" + escape(s, max_bytes, &cut) + "\"";
+    if (cut) out += "... (" + std::to_string(s.size()) + " bytes)";
+    return out;
+}
+
+std::string type_text(const GGUFValue& v) {
+    if (v.type != GGUFType::ARRAY) return tp::gguf_type_name(v.type);
+    return std::string("array<") + tp::gguf_type_name(v.array_type) + ">";
+}
+
+std::string value_text(const GGUFValue& v) {
+    switch (v.type) {
+        case GGUFType::UINT8: case GGUFType::UINT16: case GGUFType::UINT32: case GGUFType::UINT64:
+            return std::to_string(v.u);
+        case GGUFType::INT8: case GGUFType::INT16: case GGUFType::INT32: case GGUFType::INT64:
+            return std::to_string(v.i);
+        case GGUFType::FLOAT32: case GGUFType::FLOAT64: return float_text(v.f, is_f32(v));
+        case GGUFType::BOOL: return v.u ? "true" : "false";
+        case GGUFType::STRING: return quote(v.s, kTextString);
+        case GGUFType::ARRAY: {
+            const size_t n = v.array.size();
+            const size_t shown = n <= kArrayFull ? n : kArrayHead;
+            std::string out = "[";
+            for (size_t k = 0; k < shown; k++) {
+                if (k) out += ", ";
+                const GGUFValue& item = v.array[k];
+                out += item.type == GGUFType::STRING ? quote(item.s, 32) : value_text(item);
+            }
+            if (shown < n) out += ", ... " + std::to_string(n - shown) + " more";
+            out += "] (" + std::to_string(n) + " items)";
+            return out;
+        }
+    }
+    return "?";
+}
+
+Json value_json(const GGUFValue& v) {
+    switch (v.type) {
+        case GGUFType::UINT8: case GGUFType::UINT16: case GGUFType::UINT32: case GGUFType::UINT64:
+            return Json(v.u);
+        case GGUFType::INT8: case GGUFType::INT16: case GGUFType::INT32: case GGUFType::INT64:
+            return Json(v.i);
+        case GGUFType::FLOAT32: case GGUFType::FLOAT64: {
+            if (!std::isfinite(v.f)) return Json(float_text(v.f, false));
+            // float32: the shortest decimal of the float, so 0.1f shows as 0.1 (and reads back as 0.1f)
+            return Json(is_f32(v) ? std::strtod(float_text(v.f, true).c_str(), nullptr) : v.f);
+        }
+        case GGUFType::BOOL: return Json(v.u != 0);
+        case GGUFType::STRING: return Json(v.s);
+        case GGUFType::ARRAY: {
+            const size_t n = v.array.size();
+            Json items = Json::array();
+            const size_t shown = n <= kArrayFull ? n : kArrayHead;
+            for (size_t k = 0; k < shown; k++) items.push_back(value_json(v.array[k]));
+            if (shown == n) return items;
+            Json o = Json::object();
+            o["type"] = "array";
+            o["element_type"] = tp::gguf_type_name(v.array_type);
+            o["count"] = n;
+            o["head"] = std::move(items);
+            return o;
+        }
+    }
+    return Json();
+}
+
+std::string shape_text(const std::vector<int64_t>& shape) {
+    std::string out = "[";
+    for (size_t k = 0; k < shape.size(); k++) {
+        if (k) out += ", ";
+        out += std::to_string(shape[k]);
+    }
+    return out + "]";
+}
+
+int inspect_main(int argc, char** argv) {
+    CLI::App app{"Shows a GGUF file's metadata, tensor table (name, type, PyTorch-order shape, bytes) and totals.",
+                 argv[0]};
+    std::string path;
+    bool json = false, no_tensors = false;
+    app.add_option("file", path, "GGUF file")->required();
+    app.add_flag("--json", json, "print one JSON object instead of text");
+    app.add_flag("--no-tensors", no_tensors, "leave out the per-tensor table (totals are still shown)");
+    tp_cli::parse_or_exit(app, argc, argv);
+
+    tp::GGUFReader r(path);
+    uint64_t params = 0, bytes = 0;
+    for (const tp::GGUFTensorInfo& t : r.tensors()) {
+        params += static_cast<uint64_t>(t.n_elements());
+        bytes += t.nbytes;
+    }
+    const double bpw = params ? static_cast<double>(bytes) * 8.0 / static_cast<double>(params) : 0.0;
+
+    if (json) {
+        Json o = Json::object();
+        o["file"] = r.path();
+        o["version"] = r.version();
+        o["alignment"] = r.alignment();
+        o["data_offset"] = r.data_offset();
+        o["file_size"] = r.file_size();
+        Json md = Json::object();
+        for (const auto& kv : r.metadata()) md[kv.first] = value_json(kv.second);
+        o["metadata"] = std::move(md);
+        if (!no_tensors) {
+            Json ts = Json::array();
+            for (const tp::GGUFTensorInfo& t : r.tensors()) {
+                Json e = Json::object();
+                e["name"] = t.name;
+                e["type"] = tp::ggml_type_name(t.type);
+                e["shape"] = t.torch_shape();
+                e["bytes"] = t.nbytes;
+                e["offset"] = t.offset;
+                ts.push_back(std::move(e));
+            }
+            o["tensors"] = std::move(ts);
+        }
+        Json tot = Json::object();
+        tot["tensors"] = r.tensors().size();
+        tot["parameters"] = params;
+        tot["bytes"] = bytes;
+        tot["bits_per_weight"] = bpw;
+        o["totals"] = std::move(tot);
+        std::string text = o.dump(2, ' ', false, Json::error_handler_t::replace);
+        std::printf("%s\n", text.c_str());
+        return 0;
+    }
+
+    std::printf("file:      %s\n", r.path().c_str());
+    std::printf("version:   %u\n", r.version());
+    std::printf("alignment: %llu\n", static_cast<unsigned long long>(r.alignment()));
+    std::printf("data:      offset %llu, file size %zu bytes\n", static_cast<unsigned long long>(r.data_offset()),
+                r.file_size());
+
+    size_t kw = 0, tw = 0;
+    for (const auto& kv : r.metadata()) {
+        kw = std::max(kw, kv.first.size());
+        tw = std::max(tw, type_text(kv.second).size());
+    }
+    kw = std::min<size_t>(kw, 48);
+    std::printf("metadata (%zu keys):\n", r.metadata().size());
+    for (const auto& kv : r.metadata()) {
+        bool cut = false;
+        const std::string key = escape(kv.first, 256, &cut) + (cut ? "..." : "");
+        std::printf("  %-*s  %-*s  %s\n", static_cast<int>(kw), key.c_str(), static_cast<int>(tw),
+                    type_text(kv.second).c_str(), value_text(kv.second).c_str());
+    }
+
+    if (!no_tensors) {
+        size_t nw = 4, sw = 5;
+        for (const tp::GGUFTensorInfo& t : r.tensors()) {
+            nw = std::max(nw, t.name.size());
+            sw = std::max(sw, shape_text(t.torch_shape()).size());
+        }
+        nw = std::min<size_t>(nw, 64);
+        std::printf("tensors (%zu):\n", r.tensors().size());
+        std::printf("  %-*s  %-5s  %-*s  %12s  %12s\n", static_cast<int>(nw), "name", "type", static_cast<int>(sw),
+                    "shape", "bytes", "offset");
+        for (const tp::GGUFTensorInfo& t : r.tensors()) {
+            std::printf("  %-*s  %-5s  %-*s  %12zu  %12llu\n", static_cast<int>(nw), t.name.c_str(),
+                        tp::ggml_type_name(t.type), static_cast<int>(sw), shape_text(t.torch_shape()).c_str(),
+                        t.nbytes, static_cast<unsigned long long>(t.offset));
+        }
+    }
+    std::printf("totals: %zu tensors, %llu parameters, %llu bytes, %.3f bits per weight\n", r.tensors().size(),
+                static_cast<unsigned long long>(params), static_cast<unsigned long long>(bytes), bpw);
+    return 0;
+}
+
+static tp_cli::Command cmd("inspect", "show a GGUF file's metadata, tensors and size totals", &inspect_main);
+
+}  // namespace
