@@ -4,6 +4,7 @@
 
 #include <cstring>
 #include <map>
+#include <memory>
 
 #include "formats/error.h"
 #include "runtime/action_head.h"
@@ -11,6 +12,17 @@
 #include "runtime/selector.h"
 
 namespace tp {
+namespace {
+
+// The writer calls producers later, at write time: hand it an owned copy of the table.
+void add_table(GGUFWriter& w, const std::string& name, std::vector<int64_t> dims, const std::vector<float>& values) {
+    auto owned = std::make_shared<std::vector<float>>(values);
+    w.add_tensor(name, GGMLType::F32, std::move(dims), [owned](uint8_t* dst, size_t nbytes) {
+        std::memcpy(dst, owned->data(), nbytes);
+    });
+}
+
+}  // namespace
 
 void add_precomputed_tables(const ModelConfig& cfg,
                             const std::function<std::vector<float>(const std::string&)>& get_f32, GGUFWriter& w) {
@@ -73,10 +85,9 @@ void add_precomputed_tables(const ModelConfig& cfg,
     for (float t : grid) grid_values.push_back(GGUFValue::f32(t));
     w.set("thinkproprio.precomputed.t_grid", GGUFValue::arr(GGUFType::FLOAT32, grid_values));
     // GGUF dims are ne0 first: a PyTorch [rows, cols] table is {cols, rows}.
-    w.add_tensor_copy("pre.freq_cond", GGMLType::F32, {A}, freq.data());
-    w.add_tensor_copy("pre.cond", GGMLType::F32, {A, T}, cond.data());
-    for (int b = 0; b < cfg.dit_layers; ++b)
-        w.add_tensor_copy("pre.blk." + std::to_string(b) + ".mod", GGMLType::F32, {6 * A, T}, mods[b].data());
+    add_table(w, "pre.freq_cond", {A}, freq);
+    add_table(w, "pre.cond", {A, T}, cond);
+    for (int b = 0; b < cfg.dit_layers; ++b) add_table(w, "pre.blk." + std::to_string(b) + ".mod", {6 * A, T}, mods[b]);
 
     if (!cfg.flower_mode) {
         // Normalised proprio guidance rows for every bin: rms(tok_embd[V - 1 - b]) * prop.guide_norm.
@@ -93,7 +104,7 @@ void add_precomputed_tables(const ModelConfig& cfg,
             selector_guide_rows(&embd[static_cast<size_t>(id) * D], 1, D, norm_w.empty() ? nullptr : norm_w.data(),
                                 1e-6, &table[static_cast<size_t>(b) * D]);
         }
-        w.add_tensor_copy("pre.prop_guide", GGMLType::F32, {D, cfg.n_bins}, table.data());
+        add_table(w, "pre.prop_guide", {D, cfg.n_bins}, table);
     }
 }
 

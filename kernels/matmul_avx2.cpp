@@ -163,14 +163,9 @@ inline void store_cols(float* c, int nv, __m256 v0, __m256 v1) {
     }
 }
 
-inline void load_cols(const float* c, int nv, __m256& v0, __m256& v1) {
-    if (nv >= 16) {
-        v0 = _mm256_loadu_ps(c);
-        v1 = _mm256_loadu_ps(c + 8);
-    } else {
-        v0 = _mm256_maskload_ps(c, tail_mask(nv));
-        v1 = _mm256_maskload_ps(c + 8, tail_mask(nv - 8));
-    }
+inline __m256 load_lo(const float* c, int nv) { return nv >= 8 ? _mm256_loadu_ps(c) : _mm256_maskload_ps(c, tail_mask(nv)); }
+inline __m256 load_hi(const float* c, int nv) {
+    return nv >= 16 ? _mm256_loadu_ps(c + 8) : _mm256_maskload_ps(c + 8, tail_mask(nv - 8));
 }
 
 // c[i, j] (i < R, j < nv) = (accumulate ? c : 0) + sum_k ap[k, i] * bp[k, j] (FMA chain in k order), + bias[j].
@@ -179,15 +174,20 @@ void ukernel(int kc, const float* ap, const float* bp, float* c, int64_t ldc, in
              const float* bias) {
     __m256 c0[R], c1[R];
     if (accumulate) {
-        for (int i = 0; i < R; ++i) load_cols(c + i * ldc, nv, c0[i], c1[i]);
+        #pragma GCC unroll 8
+        for (int i = 0; i < R; ++i) {
+            c0[i] = load_lo(c + i * ldc, nv);
+            c1[i] = load_hi(c + i * ldc, nv);
+        }
     } else {
+        #pragma GCC unroll 8
         for (int i = 0; i < R; ++i) c0[i] = c1[i] = _mm256_setzero_ps();
     }
     for (int k = 0; k < kc; ++k) {
         const __m256 b0 = _mm256_load_ps(bp + k * NR);
         const __m256 b1 = _mm256_load_ps(bp + k * NR + 8);
         const float* a = ap + k * R;
-#pragma GCC unroll 8
+        #pragma GCC unroll 8
         for (int i = 0; i < R; ++i) {
             const __m256 av = _mm256_broadcast_ss(a + i);
             c0[i] = _mm256_fmadd_ps(av, b0, c0[i]);
@@ -195,13 +195,14 @@ void ukernel(int kc, const float* ap, const float* bp, float* c, int64_t ldc, in
         }
     }
     if (bias) {
-        __m256 bb0, bb1;
-        load_cols(bias, nv, bb0, bb1);
+        const __m256 bb0 = load_lo(bias, nv), bb1 = load_hi(bias, nv);
+        #pragma GCC unroll 8
         for (int i = 0; i < R; ++i) {
             c0[i] = _mm256_add_ps(c0[i], bb0);
             c1[i] = _mm256_add_ps(c1[i], bb1);
         }
     }
+    #pragma GCC unroll 8
     for (int i = 0; i < R; ++i) store_cols(c + i * ldc, nv, c0[i], c1[i]);
 }
 

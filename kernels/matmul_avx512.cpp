@@ -172,18 +172,20 @@ void ukernel(int kc, const float* ap, const float* bp, float* c, int64_t ldc, in
     __m512 c0[R], c1[R];
     const __mmask16 m0 = tail_mask(nv), m1 = nv > 16 ? tail_mask(nv - 16) : __mmask16(0);
     if (accumulate) {
+        #pragma GCC unroll 16
         for (int i = 0; i < R; ++i) {
             c0[i] = _mm512_maskz_loadu_ps(m0, c + i * ldc);
             c1[i] = _mm512_maskz_loadu_ps(m1, c + i * ldc + 16);
         }
     } else {
+        #pragma GCC unroll 16
         for (int i = 0; i < R; ++i) c0[i] = c1[i] = _mm512_setzero_ps();
     }
     for (int k = 0; k < kc; ++k) {
         const __m512 b0 = _mm512_load_ps(bp + k * NR);
         const __m512 b1 = _mm512_load_ps(bp + k * NR + 16);
         const float* a = ap + k * R;
-#pragma GCC unroll 16
+        #pragma GCC unroll 16
         for (int i = 0; i < R; ++i) {
             const __m512 av = _mm512_set1_ps(a[i]);
             c0[i] = _mm512_fmadd_ps(av, b0, c0[i]);
@@ -192,11 +194,13 @@ void ukernel(int kc, const float* ap, const float* bp, float* c, int64_t ldc, in
     }
     if (bias) {
         const __m512 bb0 = _mm512_maskz_loadu_ps(m0, bias), bb1 = _mm512_maskz_loadu_ps(m1, bias + 16);
+        #pragma GCC unroll 16
         for (int i = 0; i < R; ++i) {
             c0[i] = _mm512_add_ps(c0[i], bb0);
             c1[i] = _mm512_add_ps(c1[i], bb1);
         }
     }
+    #pragma GCC unroll 16
     for (int i = 0; i < R; ++i) {
         _mm512_mask_storeu_ps(c + i * ldc, m0, c0[i]);
         _mm512_mask_storeu_ps(c + i * ldc + 16, m1, c1[i]);

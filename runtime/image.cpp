@@ -35,29 +35,31 @@ struct AxisTaps {
 };
 
 AxisTaps compute_taps(int in_size, int out_size) {
+    // float arithmetic in PyTorch's order (_compute_indices_weights_aa with scalar_t = float)
     AxisTaps t;
-    const double scale = static_cast<double>(in_size) / out_size;
-    const double support = scale >= 1.0 ? scale : 1.0;  // bilinear: interp_size / 2 = 1, widened when shrinking
-    const double invscale = scale >= 1.0 ? 1.0 / scale : 1.0;
+    const float scale = static_cast<float>(in_size) / static_cast<float>(out_size);
+    const float support = scale >= 1.0f ? 1.0f * scale : 1.0f;  // bilinear: interp_size / 2 = 1
+    const float invscale = scale >= 1.0f ? 1.0f / scale : 1.0f;
     t.max_taps = static_cast<int>(std::ceil(support)) * 2 + 1;
     t.start.resize(out_size);
     t.count.resize(out_size);
     t.weights.assign(static_cast<size_t>(out_size) * t.max_taps, 0.0f);
     for (int i = 0; i < out_size; ++i) {
-        const double center = scale * (i + 0.5);
-        const int xmin = std::max(static_cast<int>(center - support + 0.5), 0);
-        const int xsize = std::min(static_cast<int>(center + support + 0.5), in_size) - xmin;
-        double total = 0.0;
-        std::vector<double> w(std::max(xsize, 0));
-        for (int j = 0; j < xsize; ++j) {
-            const double x = (j + xmin - center + 0.5) * invscale;
-            w[j] = std::max(0.0, 1.0 - std::fabs(x));
+        const float center = scale * (static_cast<float>(i) + 0.5f);
+        const int xmin = std::max(static_cast<int>(center - support + 0.5f), 0);
+        const int xsize = std::min(static_cast<int>(center + support + 0.5f), in_size) - xmin;
+        float* w = &t.weights[static_cast<size_t>(i) * t.max_taps];
+        float total = 0.0f;
+        const int n = std::min(std::max(xsize, 0), t.max_taps);
+        for (int j = 0; j < n; ++j) {
+            const float x = (static_cast<float>(j + xmin) - center + 0.5f) * invscale;
+            w[j] = std::max(0.0f, 1.0f - std::fabs(x));
             total += w[j];
         }
+        if (total != 0.0f)
+            for (int j = 0; j < n; ++j) w[j] /= total;
         t.start[i] = xmin;
-        t.count[i] = std::min(xsize, t.max_taps);
-        for (int j = 0; j < t.count[i]; ++j)
-            t.weights[static_cast<size_t>(i) * t.max_taps + j] = static_cast<float>(total > 0 ? w[j] / total : 0.0);
+        t.count[i] = n;
     }
     return t;
 }
@@ -69,11 +71,8 @@ uint8_t round_to_u8(float v) {
 
 }  // namespace
 
-RgbImage resize_antialias(const uint8_t* rgb, int width, int height, int out_width, int out_height) {
-    RgbImage out;
-    out.width = out_width;
-    out.height = out_height;
-    out.rgb.resize(static_cast<size_t>(out_width) * out_height * 3);
+std::vector<float> resize_antialias_f32(const uint8_t* rgb, int width, int height, int out_width, int out_height) {
+    std::vector<float> out(static_cast<size_t>(out_width) * out_height * 3);
     const AxisTaps tx = compute_taps(width, out_width), ty = compute_taps(height, out_height);
     // width pass (float), then height pass, then round: the order torch's separable kernel uses
     std::vector<float> tmp(static_cast<size_t>(height) * out_width * 3);
@@ -93,8 +92,18 @@ RgbImage resize_antialias(const uint8_t* rgb, int width, int height, int out_wid
                 const float* w = &ty.weights[static_cast<size_t>(y) * ty.max_taps];
                 for (int j = 0; j < ty.count[y]; ++j)
                     acc += w[j] * tmp[(static_cast<size_t>(ty.start[y] + j) * out_width + x) * 3 + ch];
-                out.rgb[(static_cast<size_t>(y) * out_width + x) * 3 + ch] = round_to_u8(acc);
+                out[(static_cast<size_t>(y) * out_width + x) * 3 + ch] = acc;
             }
+    return out;
+}
+
+RgbImage resize_antialias(const uint8_t* rgb, int width, int height, int out_width, int out_height) {
+    std::vector<float> f = resize_antialias_f32(rgb, width, height, out_width, out_height);
+    RgbImage out;
+    out.width = out_width;
+    out.height = out_height;
+    out.rgb.resize(f.size());
+    for (size_t i = 0; i < f.size(); ++i) out.rgb[i] = round_to_u8(f[i]);
     return out;
 }
 

@@ -19,6 +19,8 @@ RgbImage load_image(const std::string& path);
 // torchvision-style antialiased bilinear resize of an RGB uint8 image (align_corners = False), result rounded to
 // uint8 (round half to even, as torch.round) like torchvision does for uint8 tensors.
 RgbImage resize_antialias(const uint8_t* rgb, int width, int height, int out_width, int out_height);
+// The same without the final rounding (height x width x 3 floats in 0..255).
+std::vector<float> resize_antialias_f32(const uint8_t* rgb, int width, int height, int out_width, int out_height);
 
 // Resize to size x size when needed (square inputs only: Florence-2 needs a square grid), /255, CLIP-normalise.
 // chw receives 3 * size * size floats. `what` names the input in errors ("static image").

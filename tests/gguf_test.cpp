@@ -1,4 +1,6 @@
 // GGUF v3 reader / writer (formats/gguf.cpp) and `thinkproprio inspect` (tools/inspect.cpp).
+// The test replaces global operator new / delete (malloc / free) to measure the largest single allocation.
+#pragma GCC diagnostic ignored "-Wmismatched-new-delete"
 #include <gtest/gtest.h>
 
 #include <atomic>
