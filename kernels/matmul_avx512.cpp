@@ -130,9 +130,9 @@ void pack_b(const MatmulProblem& p, int64_t nb0, int64_t nb1, int64_t k0, int kc
             const int64_t n = jb + j;
             if (n >= nb1) {
                 rows[j] = zeros;
-            } else if (p.type == GGMLType::F32) {
-                rows[j] = reinterpret_cast<const float*>(p.w + size_t(n) * p.w_stride) + k0;
             } else {
+                // f32 rows are copied too: transposing straight from W reads NR rows a (often 4 KiB-multiple)
+                // stride apart, which thrashes L1 sets.
                 dequant_segment(p.type, p.w + size_t(n) * p.w_stride, k0, kc, tmp + j * KC);
                 rows[j] = tmp + j * KC;
             }

@@ -4,6 +4,7 @@
 #include <gtest/gtest.h>
 
 #include <atomic>
+#include <cstdio>
 #include <cmath>
 #include <cstdlib>
 #include <cstring>
@@ -101,6 +102,13 @@ std::string write_bytes(const std::string& dir, const std::string& name, const s
     std::string p = dir + "/" + name;
     tp_test::write_file(p, bytes);
     return p;
+}
+
+// For the loops over thousands of variants: a fresh file name each time (rewriting one file in place with O_TRUNC
+// makes ext4 flush it, which is a thousand times slower); the caller removes it.
+std::string write_scratch(const std::string& dir, const std::string& bytes) {
+    static int counter = 0;
+    return write_bytes(dir, "scratch" + std::to_string(counter++) + ".gguf", bytes);
 }
 
 bool contains(const std::string& s, const std::string& part) { return s.find(part) != std::string::npos; }
@@ -529,11 +537,14 @@ TEST(GGUF, TruncatedAtEveryOffset) {
         data_end = r.data_offset() + r.tensor("c").offset + r.tensor("c").nbytes;
         ASSERT_LT(data_end, full.size());
     }
-    const std::string path = dir + "/cut.gguf";
     int errors = 0, ok = 0;
     AllocTracker t;
     for (size_t len = 0; len < full.size(); len++) {
-        tp_test::write_file(path, full.substr(0, len));
+        const std::string path = write_scratch(dir, full.substr(0, len));
+        struct Remove {
+            std::string p;
+            ~Remove() { std::remove(p.c_str()); }
+        } remove_it{path};
         try {
             GGUFReader r(path);
             ok++;
@@ -563,10 +574,13 @@ TEST(GGUF, RandomCorruptionNeverCrashes) {
         GGUFReader r(full_path);
         header_end = r.data_offset();
     }
-    const std::string path = dir + "/bad.gguf";
     int errors = 0, ok = 0;
     auto attempt = [&](const std::string& bytes) {
-        tp_test::write_file(path, bytes);
+        const std::string path = write_scratch(dir, bytes);
+        struct Remove {
+            std::string p;
+            ~Remove() { std::remove(p.c_str()); }
+        } remove_it{path};
         try {
             GGUFReader r(path);
             ok++;
@@ -827,12 +841,12 @@ TEST(Inspect, JsonOutput) {
     const std::string path = make_inspect_file(tp_test::temp_dir("inspect"));
     tp_test::RunResult r = tp_test::run(tp_test::cli() + " inspect " + path + " --json");
     ASSERT_EQ(r.exit_code, 0) << r.err;
-    nlohmann::json j = nlohmann::json::parse(r.out);  // throws on anything but exactly one JSON value
+    nlohmann::ordered_json j = nlohmann::ordered_json::parse(r.out);  // throws unless exactly one JSON value
     ASSERT_TRUE(j.is_object());
     EXPECT_EQ(j["file"], path);
     EXPECT_EQ(j["version"], 3);
     EXPECT_EQ(j["alignment"], 32);
-    const nlohmann::json& md = j["metadata"];
+    const nlohmann::ordered_json& md = j["metadata"];
     EXPECT_EQ(md["general.name"], "tiny");
     EXPECT_EQ(md["general.alignment"], 32);
     EXPECT_EQ(md["u64"].get<uint64_t>(), UINT64_MAX);
@@ -840,7 +854,7 @@ TEST(Inspect, JsonOutput) {
     EXPECT_EQ(md["tenth"].get<double>(), 0.1);
     EXPECT_EQ(md["short"], nlohmann::json::array({1, 2, 3}));
     EXPECT_EQ(md["long"].get<std::string>().size(), 500u);
-    const nlohmann::json& toks = md["tokenizer.ggml.tokens"];
+    const nlohmann::ordered_json& toks = md["tokenizer.ggml.tokens"];
     EXPECT_EQ(toks["type"], "array");
     EXPECT_EQ(toks["element_type"], "string");
     EXPECT_EQ(toks["count"], 1000);
@@ -849,7 +863,7 @@ TEST(Inspect, JsonOutput) {
     // metadata in file order
     EXPECT_EQ(md.begin().key(), "general.alignment");
     ASSERT_EQ(j["tensors"].size(), 2u);
-    const nlohmann::json& t = j["tensors"][0];
+    const nlohmann::ordered_json& t = j["tensors"][0];
     EXPECT_EQ(t["name"], "v.proj.weight");
     EXPECT_EQ(t["type"], "q8_0");
     EXPECT_EQ(t["shape"], nlohmann::json::array({3, 64}));

@@ -128,23 +128,25 @@ TEST(PyTorch, PlainStateDictFromTorchSave) {
 
 TEST(PyTorch, LightningCheckpointStateDictEmaAndHyperParameters) {
     auto ck = tp::open_checkpoint(fixture("lightning.ckpt"));
+    // nn.Module.state_dict() order: the module's own buffer first, then the child's parameters.
     ASSERT_EQ(ck->tensors.size(), 3u);
-    EXPECT_EQ(ck->tensors[0].name, "dit.0.weight");
-    EXPECT_EQ(ck->tensors[1].name, "dit.0.bias");
-    EXPECT_EQ(ck->tensors[2].name, "pos");
+    EXPECT_EQ(ck->tensors[0].name, "pos");
+    EXPECT_EQ(ck->tensors[1].name, "dit.0.weight");
+    EXPECT_EQ(ck->tensors[2].name, "dit.0.bias");
     const std::vector<float> w = {1 / 8.f, 2 / 8.f, 3 / 8.f, 4 / 8.f, 5 / 8.f, 6 / 8.f};
-    EXPECT_EQ(f32(ck->tensors[0]), w);
-    EXPECT_EQ(f32(ck->tensors[1]), (std::vector<float>{0.5f, -0.5f}));
-    EXPECT_EQ(f32(ck->tensors[2]), (std::vector<float>{0, 1, 2, 3}));
+    EXPECT_EQ(f32(ck->tensors[0]), (std::vector<float>{0, 1, 2, 3}));
+    EXPECT_EQ(f32(ck->tensors[1]), w);
+    EXPECT_EQ(ck->tensors[1].shape, (std::vector<int64_t>{2, 3}));
+    EXPECT_EQ(f32(ck->tensors[2]), (std::vector<float>{0.5f, -0.5f}));
 
-    ASSERT_EQ(ck->ema_weights.size(), 3u);  // [w*2, Parameter(b*2), pos*2]
-    EXPECT_EQ(ck->ema_weights[0].name, "ema_weights[0]");
+    ASSERT_EQ(ck->ema_weights.size(), 3u);  // [pos*2, Parameter(w*2), b*2]
+    EXPECT_EQ(ck->ema_weights[1].name, "ema_weights[1]");
+    EXPECT_EQ(f32(ck->ema_weights[0]), (std::vector<float>{0, 2, 4, 6}));
     std::vector<float> w2 = w;
     for (auto& x : w2) x *= 2;
-    EXPECT_EQ(f32(ck->ema_weights[0]), w2);
-    EXPECT_EQ(ck->ema_weights[0].shape, (std::vector<int64_t>{2, 3}));
-    EXPECT_EQ(f32(ck->ema_weights[1]), (std::vector<float>{1.0f, -1.0f}));
-    EXPECT_EQ(f32(ck->ema_weights[2]), (std::vector<float>{0, 2, 4, 6}));
+    EXPECT_EQ(f32(ck->ema_weights[1]), w2);
+    EXPECT_EQ(ck->ema_weights[1].shape, (std::vector<int64_t>{2, 3}));
+    EXPECT_EQ(f32(ck->ema_weights[2]), (std::vector<float>{1.0f, -1.0f}));
 
     ASSERT_TRUE(ck->config.has_value());
     const nlohmann::json want = nlohmann::json::parse(R"({

@@ -101,7 +101,8 @@ def save(d, name, arr):
     np.save(os.path.join(d, name), arr)
 
 
-def gen_case(outdir, name, model, model32, ck_info, size, scene_seed, instruction, pseed, nseed, tok_ids):
+def gen_case(outdir, name, model, model32, ck_info, size, scene_seed, instruction, pseed, nseed, tok_ids,
+             with_pixel=True):
     from PIL import Image
     cfg = model.cfg
     d = os.path.join(outdir, name)
@@ -119,7 +120,8 @@ def gen_case(outdir, name, model, model32, ck_info, size, scene_seed, instructio
     save(d, "noise.npy", noise)
     q = None if model.flower_mode else make_proprio(cfg, pseed)
     r = model.run(st, gr, tok_ids, q, noise)
-    save(d, "pixel_static.npy", f32(r["pixel_static"]))
+    if with_pixel:  # 600 kB at 224 px: stored once per (checkpoint, image size) to keep the folder small
+        save(d, "pixel_static.npy", f32(r["pixel_static"]))
     save(d, "davit_static.npy", f32(r["davit_static"]))
     save(d, "visual_tokens.npy", f32(r["visual_tokens"]))
     meta = {
@@ -127,6 +129,7 @@ def gen_case(outdir, name, model, model32, ck_info, size, scene_seed, instructio
         "checkpoint": ck_info["which"],
         "checkpoint_path": ck_info["rel"],
         "sha256": ck_info["sha256"],
+        "config_sha256": ck_info.get("config_sha256"),
         "image_size": size,
         "scene_seed": scene_seed, "scene": scenes.describe(scene),
         "instruction": instruction,
@@ -138,6 +141,7 @@ def gen_case(outdir, name, model, model32, ck_info, size, scene_seed, instructio
             cfg["act_window"], cfg["action_dim"]),
         "n_visual_tokens": int(r["visual_tokens"].shape[0]),
         "n_encoder_tokens": int(r["encoder_input"].shape[0]),
+        "has_pixel_static": bool(with_pixel),
     }
     if ck_info.get("synth_cmd"):
         meta["synth_args"] = ck_info["synth_cmd"]
@@ -271,6 +275,8 @@ def main():
     ap.add_argument("--only-trained", action="store_true")
     ap.add_argument("--cases", help="comma-separated case names (default all)")
     ap.add_argument("--no-resize", action="store_true")
+    ap.add_argument("--pixel-all", action="store_true",
+                    help="write pixel_static.npy in every case (default: first case of each checkpoint x size)")
     a = ap.parse_args()
     torch.set_num_threads(2)
     os.makedirs(a.out, exist_ok=True)
@@ -290,7 +296,8 @@ def main():
     if "trained" in need:
         sd, cfg = R.load_checkpoint(a.trained)
         models["trained"] = (R.ThinkProprioRef(sd, cfg), R.ThinkProprioRef(sd, cfg, torch.float32),
-                             {"which": "a:trained-tiny", "rel": TRAINED_REL, "sha256": R.sha256_file(a.trained)})
+                             {"which": "a:trained-tiny", "rel": TRAINED_REL, "sha256": R.sha256_file(a.trained),
+                              "config_sha256": R.sha256_file(a.trained + ".config.json")})
     synth_ok = (not a.only_trained) and cli_has_synth(a.cli)
     if not synth_ok and need - {"trained"}:
         print("WARNING: %s has no working 'synth' command: skipping synth cases" % a.cli, file=sys.stderr)
@@ -304,13 +311,17 @@ def main():
         label = ("b:synth-tiny" if which == "synth" else "c:synth-flower")
         models[which] = (R.ThinkProprioRef(sd, cfg), R.ThinkProprioRef(sd, cfg, torch.float32),
                          {"which": label, "rel": "synth:" + " ".join(args), "sha256": R.sha256_file(path),
+                          "config_sha256": R.sha256_file(path + ".config.json"),
                           "synth_cmd": ["synth"] + args + ["--out", "<path>"]})
     summary = []
+    pixel_done = set()
     for (name, which, size, sseed, instr, pseed, nseed), tid in zip(cases, ids):
         if which not in models:
             continue
         m64, m32, info = models[which]
-        meta = gen_case(a.out, name, m64, m32, info, size, sseed, instr, pseed, nseed, tid)
+        with_pixel = a.pixel_all or (which, size) not in pixel_done
+        pixel_done.add((which, size))
+        meta = gen_case(a.out, name, m64, m32, info, size, sseed, instr, pseed, nseed, tid, with_pixel)
         summary.append((name, meta.get("counts"), meta["n_encoder_tokens"], len(meta["token_ids"])))
         print("%-22s N=%3d L_text=%2d counts=%s" % (name, meta["n_encoder_tokens"], len(meta["token_ids"]),
                                                     meta.get("counts")), flush=True)

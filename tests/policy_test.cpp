@@ -1,0 +1,297 @@
+// Runtime behaviour beyond the goldens: determinism, batch = singles, input validation, the run CLI, the C API.
+#include <cmath>
+#include <cstring>
+#include <limits>
+
+#include <gtest/gtest.h>
+#include <nlohmann/json.hpp>
+
+#include "formats/error.h"
+#include "formats/npy.h"
+#include "runtime/action_head.h"
+#include "runtime/image.h"
+#include "runtime/model.h"
+#include "runtime/policy.h"
+#include "tests/test_util.h"
+#include "thinkproprio.h"
+
+namespace {
+
+struct Fixture {
+    std::string dir, gguf, flower_gguf, static_png, gripper_png;
+};
+
+// A synthetic tiny model (ThinkProprio and FLOWER mode), converted at f32, plus two generated images.
+const Fixture& fixture() {
+    static Fixture f = [] {
+        Fixture x;
+        x.dir = tp_test::temp_dir("policy");
+        const std::string tok = " --tokenizer '" + tp_test::source_dir() + "/tests/data/florence2/tokenizer.json' --quiet";
+        for (int flower = 0; flower < 2; ++flower) {
+            const std::string ck = x.dir + (flower ? "/flower.safetensors" : "/tiny.safetensors");
+            const std::string out = x.dir + (flower ? "/flower.gguf" : "/tiny.gguf");
+            auto r = tp_test::run(tp_test::cli() + " synth --config tiny --seed 11 " + (flower ? "--flower " : "") +
+                                  "--out '" + ck + "'");
+            if (r.exit_code != 0) throw std::runtime_error("synth failed: " + r.err);
+            r = tp_test::run(tp_test::cli() + " convert '" + ck + "' --out '" + out + "' --type f32 --embed-type f32" + tok);
+            if (r.exit_code != 0) throw std::runtime_error("convert failed: " + r.err);
+            (flower ? x.flower_gguf : x.gguf) = out;
+        }
+        return x;
+    }();
+    return f;
+}
+
+std::vector<uint8_t> pattern_image(int size, int seed) {
+    std::vector<uint8_t> img(static_cast<size_t>(size) * size * 3);
+    for (int y = 0; y < size; ++y)
+        for (int x = 0; x < size; ++x)
+            for (int c = 0; c < 3; ++c)
+                img[(static_cast<size_t>(y) * size + x) * 3 + c] =
+                    static_cast<uint8_t>(128 + 100 * std::sin(0.05 * (x + 3 * c + seed) * (1 + seed % 3)) * std::cos(0.07 * y));
+    return img;
+}
+
+struct Inputs {
+    std::vector<uint8_t> a, b;
+    tp::Observation obs;
+};
+
+Inputs make_inputs(int size, int seed, const std::string& instruction = "push the red block to the left") {
+    Inputs in;
+    in.a = pattern_image(size, seed);
+    in.b = pattern_image(size, seed + 5);
+    in.obs.static_rgb = in.a.data();
+    in.obs.static_width = in.obs.static_height = size;
+    in.obs.gripper_rgb = in.b.data();
+    in.obs.gripper_width = in.obs.gripper_height = size;
+    in.obs.instruction = instruction;
+    for (int k = 0; k < 15; ++k) in.obs.proprio.push_back(0.3 * std::sin(k + seed) - 0.1 * k);
+    in.obs.seed = 1234 + seed;
+    return in;
+}
+
+TEST(Policy, BitwiseDeterministicForOneAndTwoThreads) {
+    auto model = tp::Model::load(fixture().gguf);
+    Inputs in = make_inputs(224, 1);
+    tp::PolicyOptions opt;
+    std::vector<std::vector<float>> results;
+    for (int threads : {1, 1, 2, 2}) {
+        tp::PolicyState st(*model, threads);
+        tp::PolicyResult r;
+        tp::policy_predict(*model, st, in.obs, opt, r);
+        tp::policy_predict(*model, st, in.obs, opt, r);  // a reused state gives the same result too
+        results.push_back(r.actions_preclamp);
+    }
+    EXPECT_EQ(results[0], results[1]) << "1 thread, two runs";
+    EXPECT_EQ(results[2], results[3]) << "2 threads, two runs";
+    // Kernels split work so that no element's arithmetic depends on the split: 1 and 2 threads agree as well.
+    EXPECT_EQ(results[0], results[2]) << "1 vs 2 threads";
+    float maxabs = 0;
+    for (float v : results[0]) maxabs = std::max(maxabs, std::fabs(v));
+    EXPECT_GT(maxabs, 0.0f);
+}
+
+TEST(Policy, BatchEqualsSingleCalls) {
+    auto model = tp::Model::load(fixture().gguf);
+    std::vector<Inputs> ins;
+    ins.push_back(make_inputs(224, 2));
+    ins.push_back(make_inputs(224, 3, "open the drawer"));
+    ins.push_back(make_inputs(224, 4, ""));
+    std::vector<tp::Observation> obs;
+    for (auto& i : ins) obs.push_back(i.obs);
+    tp::PolicyOptions opt;
+    tp::PolicyState st(*model, 2);
+    std::vector<tp::PolicyResult> batch;
+    tp::policy_predict_batch(*model, st, obs, opt, batch);
+    ASSERT_EQ(batch.size(), 3u);
+    for (size_t i = 0; i < obs.size(); ++i) {
+        tp::PolicyState single_state(*model, 2);
+        tp::PolicyResult single;
+        tp::policy_predict(*model, single_state, obs[i], opt, single);
+        EXPECT_EQ(batch[i].actions_preclamp, single.actions_preclamp) << "observation " << i;
+        EXPECT_EQ(batch[i].kept, single.kept) << "observation " << i;
+    }
+    EXPECT_NE(batch[0].actions_preclamp, batch[1].actions_preclamp);
+}
+
+TEST(Policy, PrecomputedTimeTablesEqualRuntimeComputation) {
+    auto model = tp::Model::load(fixture().gguf);
+    ASSERT_EQ(model->action.t_grid.size(), 4u);
+    tp::ThreadPool pool(2);
+    std::vector<float> freq(model->config().dit_dim);
+    tp::frequency_condition(*model, freq.data(), &pool);
+    EXPECT_EQ(0, std::memcmp(freq.data(), model->action.pre_freq_cond.f32(), sizeof(float) * freq.size()));
+    for (float t : model->action.t_grid) {
+        tp::TimeConditioning table, computed;
+        tp::time_conditioning(*model, t, table, &pool);
+        tp::compute_time_conditioning(*model, t, freq.data(), computed, &pool);
+        EXPECT_EQ(table.cond, computed.cond) << "t = " << t;
+        EXPECT_EQ(table.mods, computed.mods) << "t = " << t;
+    }
+    // off-grid t is computed, and differs from its neighbours
+    tp::TimeConditioning off, on;
+    tp::time_conditioning(*model, 0.6f, off, &pool);
+    tp::time_conditioning(*model, 0.5f, on, &pool);
+    EXPECT_NE(off.cond, on.cond);
+}
+
+TEST(Policy, FlowerModeUsesAllVisualTokens) {
+    auto model = tp::Model::load(fixture().flower_gguf);
+    ASSERT_FALSE(model->has_selector());
+    Inputs in = make_inputs(112, 5);
+    in.obs.proprio.clear();  // FLOWER has no proprio tokens
+    tp::PolicyOptions opt;
+    opt.image_size = 112;
+    tp::PolicyState st(*model, 1);
+    tp::PolicyResult r;
+    tp::policy_predict(*model, st, in.obs, opt, r);
+    EXPECT_EQ(r.n_visual_tokens, 34);
+    EXPECT_EQ(r.kept.size(), 34u);
+    EXPECT_EQ(r.n_encoder_tokens, 34 + 1 + static_cast<int>(r.token_ids.size()));
+    EXPECT_TRUE(r.proprio_ids.empty());
+}
+
+TEST(Policy, RejectsBadInputsWithClearMessages) {
+    auto model = tp::Model::load(fixture().gguf);
+    tp::PolicyOptions opt;
+    tp::PolicyState st(*model, 1);
+    tp::PolicyResult r;
+    auto expect_error = [&](tp::Observation o, const std::string& needle) {
+        try {
+            tp::policy_predict(*model, st, o, opt, r);
+            ADD_FAILURE() << "accepted; expected an error containing '" << needle << "'";
+        } catch (const tp::Error& e) {
+            EXPECT_NE(std::string(e.what()).find(needle), std::string::npos) << e.what();
+        }
+    };
+    Inputs in = make_inputs(224, 6);
+    tp::Observation o = in.obs;
+    o.proprio.pop_back();
+    expect_error(o, "expected 15 values, got 14");
+    o = in.obs;
+    o.proprio[7] = std::numeric_limits<double>::quiet_NaN();
+    expect_error(o, "index 7");
+    o = in.obs;
+    o.proprio[2] = -std::numeric_limits<double>::infinity();
+    expect_error(o, "index 2");
+    o = in.obs;
+    o.static_width = 200;  // 200 x 224: not square
+    expect_error(o, "static image");
+    // an empty instruction is allowed; a square image of another size is resized
+    Inputs small = make_inputs(100, 7, "");
+    EXPECT_NO_THROW(tp::policy_predict(*model, st, small.obs, opt, r));
+    EXPECT_EQ(r.n_visual_tokens, 100);
+}
+
+TEST(RunCli, JsonOutputHasTheDocumentedFields) {
+    const Fixture& f = fixture();
+    auto a = pattern_image(224, 8), b = pattern_image(224, 9);
+    // write PNGs through OpenCV's encoder via the npy -> png path is not available; use the PPM-free route:
+    const std::string sp = f.dir + "/s.png", gp = f.dir + "/g.png";
+    tp_test::write_file(f.dir + "/noise.txt", "");
+    {
+        // write images as binary PPM, which OpenCV decodes
+        auto ppm = [](const std::string& p, const std::vector<uint8_t>& img, int n) {
+            std::string s = "P6\n" + std::to_string(n) + " " + std::to_string(n) + "\n255\n";
+            s.append(reinterpret_cast<const char*>(img.data()), img.size());
+            tp_test::write_file(p, s);
+        };
+        ppm(sp, a, 224);
+        ppm(gp, b, 224);
+    }
+    std::vector<float> noise(70);
+    for (int i = 0; i < 70; ++i) noise[i] = 0.01f * i - 0.3f;
+    tp::write_npy_f32(f.dir + "/noise.npy", {10, 7}, noise.data());
+    const std::string base = tp_test::cli() + " run '" + f.gguf + "' --static '" + sp + "' --gripper '" + gp +
+                             "' --instruction 'lift the blue block' ";
+    auto r = tp_test::run(base + "--proprio -0.5,0.1,0,0,0,0,0,0,0,0,0,0,0,0,2 --noise '" + f.dir + "/noise.npy' --json --dump '" + f.dir + "/dump'");
+    ASSERT_EQ(r.exit_code, 0) << r.err;
+    auto j = nlohmann::json::parse(r.out);
+    for (const char* k : {"actions", "actions_preclamp", "kept", "token_ids", "proprio_ids", "n_encoder_tokens", "timings_ms"})
+        EXPECT_TRUE(j.contains(k)) << k;
+    EXPECT_EQ(j["actions"].size(), 10u);
+    EXPECT_EQ(j["actions"][0].size(), 7u);
+    for (const char* k : {"lang", "prop", "union"}) EXPECT_TRUE(j["kept"].contains(k)) << k;
+    for (const char* k : {"preprocess", "vision", "selector", "encoder", "action", "total"})
+        EXPECT_TRUE(j["timings_ms"].contains(k)) << k;
+    EXPECT_EQ(j["proprio_ids"].size(), 15u);
+    for (const char* n : {"visual_tokens", "encoder_output", "velocity_step3", "selector_lang_argmax", "actions"})
+        EXPECT_TRUE(tp_test::file_exists(f.dir + "/dump/" + std::string(n) + ".npy")) << n;
+    // --proprio=... spelling and --seed give the same ids; a different seed gives different actions
+    auto r1 = tp_test::run(base + "--proprio=-0.5,0.1,0,0,0,0,0,0,0,0,0,0,0,0,2 --seed 3 --json");
+    auto r2 = tp_test::run(base + "--proprio=-0.5,0.1,0,0,0,0,0,0,0,0,0,0,0,0,2 --seed 4 --json");
+    ASSERT_EQ(r1.exit_code, 0) << r1.err;
+    auto j1 = nlohmann::json::parse(r1.out), j2 = nlohmann::json::parse(r2.out);
+    EXPECT_EQ(j1["proprio_ids"], j["proprio_ids"]);
+    EXPECT_NE(j1["actions_preclamp"], j2["actions_preclamp"]);
+    // errors: wrong proprio length -> exit 1 naming it; unparsable -> exit 2; NaN -> exit 1 naming the index
+    auto e1 = tp_test::run(base + "--proprio 1,2,3 --seed 1");
+    EXPECT_EQ(e1.exit_code, 1);
+    EXPECT_NE(e1.err.find("expected 15 values, got 3"), std::string::npos) << e1.err;
+    auto e2 = tp_test::run(base + "--proprio 1,abc,3 --seed 1");
+    EXPECT_EQ(e2.exit_code, 2);
+    EXPECT_NE(e2.err.find("index 1"), std::string::npos) << e2.err;
+    auto e3 = tp_test::run(base + "--proprio 0,0,0,0,nan,0,0,0,0,0,0,0,0,0,0 --seed 1");
+    EXPECT_EQ(e3.exit_code, 1);
+    EXPECT_NE(e3.err.find("index 4"), std::string::npos) << e3.err;
+    auto e4 = tp_test::run(tp_test::cli() + " run --bogus");
+    EXPECT_EQ(e4.exit_code, 2);
+    auto table = tp_test::run(base + "--proprio=-0.5,0.1,0,0,0,0,0,0,0,0,0,0,0,0,2 --seed 3");
+    EXPECT_EQ(table.exit_code, 0);
+    EXPECT_NE(table.out.find("kept visual tokens:"), std::string::npos) << table.out;
+}
+
+TEST(CApi, PredictsAndReportsErrors) {
+    tp_model* model = nullptr;
+    ASSERT_EQ(tp_model_load("/nonexistent/model.gguf", tp_model_default_params(), &model), TP_ERR_MODEL);
+    EXPECT_NE(std::string(tp_last_error(nullptr)).find("/nonexistent/model.gguf"), std::string::npos);
+    ASSERT_EQ(tp_model_load(fixture().gguf.c_str(), tp_model_default_params(), &model), TP_OK);
+    EXPECT_EQ(tp_model_action_window(model), 10);
+    EXPECT_EQ(tp_model_action_dim(model), 7);
+    EXPECT_EQ(tp_model_proprio_dim(model), 15);
+    tp_context_params cp = tp_context_default_params();
+    cp.n_threads = 0;
+    tp_context* ctx = nullptr;
+    EXPECT_EQ(tp_context_new(model, cp, &ctx), TP_ERR_INVALID_ARGUMENT);
+    cp.n_threads = 2;
+    ASSERT_EQ(tp_context_new(model, cp, &ctx), TP_OK);
+    Inputs in = make_inputs(224, 10);
+    tp_observation o{};
+    o.static_view = {in.a.data(), 224, 224, 3};
+    o.gripper_view = {in.b.data(), 224, 224, 3};
+    o.instruction = in.obs.instruction.c_str();
+    o.proprio = in.obs.proprio.data();
+    o.n_proprio = 15;
+    o.seed = in.obs.seed;
+    float actions[70];
+    EXPECT_EQ(tp_predict(ctx, &o, actions, 69), TP_ERR_INVALID_ARGUMENT);
+    ASSERT_EQ(tp_predict(ctx, &o, actions, 70), TP_OK) << tp_last_error(ctx);
+    // same as the C++ API
+    auto m = tp::Model::load(fixture().gguf);
+    tp::PolicyState st(*m, 2);
+    tp::PolicyResult r;
+    tp::policy_predict(*m, st, in.obs, tp::PolicyOptions(), r);
+    EXPECT_EQ(0, std::memcmp(actions, r.actions.data(), sizeof(actions)));
+    int kept[100], n_kept = 0;
+    EXPECT_EQ(tp_last_kept_tokens(ctx, kept, 100, &n_kept), TP_OK);
+    EXPECT_EQ(n_kept, static_cast<int>(r.kept.size()));
+    // bad inputs
+    o.static_view.channels = 4;
+    EXPECT_EQ(tp_predict(ctx, &o, actions, 70), TP_ERR_INPUT);
+    EXPECT_NE(std::string(tp_last_error(ctx)).find("channels"), std::string::npos);
+    o.static_view.channels = 3;
+    double bad[15];
+    std::copy(in.obs.proprio.begin(), in.obs.proprio.end(), bad);
+    bad[9] = std::numeric_limits<double>::infinity();
+    o.proprio = bad;
+    EXPECT_EQ(tp_predict(ctx, &o, actions, 70), TP_ERR_INPUT);
+    EXPECT_NE(std::string(tp_last_error(ctx)).find("index 9"), std::string::npos) << tp_last_error(ctx);
+    o.proprio = in.obs.proprio.data();
+    o.n_proprio = 14;
+    EXPECT_EQ(tp_predict(ctx, &o, actions, 70), TP_ERR_INPUT);
+    tp_context_free(ctx);
+    tp_model_free(model);
+}
+
+}  // namespace
