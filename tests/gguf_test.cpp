@@ -852,7 +852,7 @@ TEST(Inspect, JsonOutput) {
     EXPECT_EQ(md["u64"].get<uint64_t>(), UINT64_MAX);
     EXPECT_EQ(md["nan"], "nan");
     EXPECT_EQ(md["tenth"].get<double>(), 0.1);
-    EXPECT_EQ(md["short"], nlohmann::json::array({1, 2, 3}));
+    EXPECT_EQ(md["short"], nlohmann::ordered_json::array({1, 2, 3}));
     EXPECT_EQ(md["long"].get<std::string>().size(), 500u);
     const nlohmann::ordered_json& toks = md["tokenizer.ggml.tokens"];
     EXPECT_EQ(toks["type"], "array");
@@ -866,7 +866,7 @@ TEST(Inspect, JsonOutput) {
     const nlohmann::ordered_json& t = j["tensors"][0];
     EXPECT_EQ(t["name"], "v.proj.weight");
     EXPECT_EQ(t["type"], "q8_0");
-    EXPECT_EQ(t["shape"], nlohmann::json::array({3, 64}));
+    EXPECT_EQ(t["shape"], nlohmann::ordered_json::array({3, 64}));
     EXPECT_EQ(t["bytes"], 204);
     EXPECT_EQ(t["offset"], 0);
     EXPECT_EQ(j["tensors"][1]["offset"], 224);
