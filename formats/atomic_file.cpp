@@ -3,6 +3,7 @@
 #include <cerrno>
 #include <cstdlib>
 #include <cstring>
+#include <sys/stat.h>
 #include <unistd.h>
 #include <vector>
 
@@ -17,6 +18,10 @@ AtomicFile::AtomicFile(const std::string& target) : target_(target) {
     int fd = ::mkstemp(buf.data());
     if (fd < 0) fail(target, ": cannot create temporary file: ", std::strerror(errno));
     tmp_ = buf.data();
+    // mkstemp creates the file 0600; give the target the usual permissions (0666 less the umask).
+    mode_t mask = ::umask(0);
+    ::umask(mask);
+    ::fchmod(fd, 0666 & ~mask);
     f_ = ::fdopen(fd, "wb");
     if (!f_) {
         ::close(fd);

@@ -49,11 +49,21 @@ struct Checkpoint {
     const SourceTensor* find(const std::string& name) const;
 };
 
+struct OpenOptions {
+    // PyTorch pickles may only name the globals of formats/pickle.cpp's allow-list; any other is an error naming it.
+    // With this set, such globals become inert placeholders instead (nothing is ever called): values built from them
+    // are dropped (a hyper_parameters key holding one is skipped) and each global is listed in `warnings`. Meant for
+    // Lightning checkpoints whose hyper_parameters / scheduler state hold e.g. OmegaConf objects.
+    bool allow_unknown_pickle_globals = false;
+};
+
 // Opens a checkpoint, choosing the reader from the file's first bytes (zip "PK\3\4" -> PyTorch, else safetensors).
 // Every size, offset, dtype and shape is validated before a tensor is handed out; errors name the file and tensor.
 std::unique_ptr<Checkpoint> open_checkpoint(const std::string& path);
+std::unique_ptr<Checkpoint> open_checkpoint(const std::string& path, const OpenOptions& options);
 std::unique_ptr<Checkpoint> open_safetensors(const std::string& path);
 std::unique_ptr<Checkpoint> open_pytorch(const std::string& path);
+std::unique_ptr<Checkpoint> open_pytorch(const std::string& path, const OpenOptions& options);
 
 // A tensor to be written: contiguous, row-major, `data` holds numel * dtype_size bytes.
 struct TensorToWrite {

@@ -178,10 +178,14 @@ const SourceTensor* Checkpoint::find(const std::string& name) const {
     return nullptr;
 }
 
-std::unique_ptr<Checkpoint> open_checkpoint(const std::string& path) {
+std::unique_ptr<Checkpoint> open_checkpoint(const std::string& path) { return open_checkpoint(path, OpenOptions{}); }
+
+std::unique_ptr<Checkpoint> open_checkpoint(const std::string& path, const OpenOptions& options) {
     auto file = std::make_shared<MappedFile>(path);
-    if (file->size() >= 4 && std::memcmp(file->data(), "PK\x03\x04", 4) == 0) return open_pytorch(path);
-    if (file->size() >= 2 && file->data()[0] == 0x80 && file->data()[1] <= 5)
+    const uint8_t* p = file->data();
+    if (file->size() >= 4 && std::memcmp(p, "PK\x03\x04", 4) == 0) return open_pytorch(path, options);
+    // Legacy torch.save: a pickle starting with PROTO 2 and LONG1 of the 10-byte magic number 0x1950a86a20f9469cfc6c.
+    if (file->size() >= 4 && p[0] == 0x80 && p[1] == 0x02 && p[2] == 0x8a && p[3] == 0x0a)
         fail(path, ": looks like a legacy (pre-1.6, non-zip) torch.save file; re-save it with torch >= 1.6");
     return open_safetensors(path);
 }

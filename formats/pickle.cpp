@@ -4,6 +4,7 @@
 #include <cmath>
 #include <cstring>
 #include <limits>
+#include <set>
 
 #include "formats/error.h"
 
@@ -107,7 +108,8 @@ std::string latin1_to_utf8(const uint8_t* p, size_t n) {
 
 class Reader {
 public:
-    Reader(const uint8_t* data, size_t size, const std::string& what) : p_(data), n_(size), what_(what) {}
+    Reader(const uint8_t* data, size_t size, const std::string& what, const UnpickleOptions& opt)
+        : p_(data), n_(size), what_(what), opt_(opt) {}
 
     std::unique_ptr<Document> run() {
         doc_ = std::make_unique<Document>();
@@ -234,6 +236,7 @@ public:
                 case APPEND: {
                     Value* x = pop();
                     Value* l = top();
+                    if (l->kind == Value::Kind::Opaque) break;
                     if (l->kind != Value::Kind::List) err("APPEND to a ", l->kind_name());
                     l->items.push_back(x);
                     break;
@@ -242,6 +245,7 @@ public:
                 case ADDITEMS: {
                     std::vector<Value*> xs = pop_mark();
                     Value* l = top();
+                    if (l->kind == Value::Kind::Opaque) break;
                     if (l->kind != Value::Kind::List) err(op == APPENDS ? "APPENDS" : "ADDITEMS", " to a ", l->kind_name());
                     l->items.insert(l->items.end(), xs.begin(), xs.end());
                     break;
@@ -250,6 +254,7 @@ public:
                     Value* v = pop();
                     Value* k = pop();
                     Value* d = top();
+                    if (d->kind == Value::Kind::Opaque) break;
                     if (d->kind != Value::Kind::Dict) err("SETITEM on a ", d->kind_name());
                     setitem(d, k, v);
                     break;
@@ -258,6 +263,7 @@ public:
                     std::vector<Value*> xs = pop_mark();
                     if (xs.size() % 2) err("SETITEMS with an odd number of items");
                     Value* d = top();
+                    if (d->kind == Value::Kind::Opaque) break;
                     if (d->kind != Value::Kind::Dict) err("SETITEMS on a ", d->kind_name());
                     for (size_t i = 0; i < xs.size(); i += 2) setitem(d, xs[i], xs[i + 1]);
                     break;
@@ -442,7 +448,8 @@ private:
             }
             case Value::Kind::Global:
             case Value::Kind::Storage:
-            case Value::Kind::Tensor: {  // hashed by identity in Python
+            case Value::Kind::Tensor:
+            case Value::Kind::Opaque: {  // hashed by identity in Python
                 char buf[32];
                 std::snprintf(buf, sizeof buf, "p%p;", static_cast<const void*>(k));
                 *out += buf;
@@ -477,7 +484,19 @@ private:
                 return v;
             }
         }
-        fail(what_, ": pickle asks for forbidden global '", module, ".", name, "'");
+        const std::string full = module + "." + name;
+        if (module == "torch" && name.size() > 7 && name.compare(name.size() - 7, 7, "Storage") == 0)
+            fail(what_, ": pickle asks for unsupported tensor storage type '", full, "'");
+        if (!opt_.allow_unknown_globals) fail(what_, ": pickle asks for forbidden global '", full, "'");
+        if (opt_.unknown_globals && seen_unknown_.insert(full).second) opt_.unknown_globals->push_back(full);
+        Value* v = make(Value::Kind::Opaque);
+        v->s = full;
+        return v;
+    }
+    Value* opaque_result(const Value* from) {
+        Value* v = make(Value::Kind::Opaque);
+        v->s = from->s;
+        return v;
     }
 
     Value* arg(const Value* args, size_t k) { return args->items[k]; }
@@ -495,6 +514,7 @@ private:
     }
 
     Value* call(Value* fn, Value* args, const char* op) {
+        if (fn->kind == Value::Kind::Opaque) return opaque_result(fn);  // lenient mode: never called
         if (fn->kind != Value::Kind::Global) err(op, " on a ", fn->kind_name(), " (not callable)");
         if (args->kind != Value::Kind::Tuple) err(op, " of ", fn->s, " with arguments that are a ", args->kind_name());
         const size_t na = args->items.size();
@@ -584,6 +604,7 @@ private:
     }
 
     Value* newobj(Value* cls, Value* args) {
+        if (cls->kind == Value::Kind::Opaque) return opaque_result(cls);
         if (cls->kind != Value::Kind::Global) err("NEWOBJ on a ", cls->kind_name());
         switch (cls->global) {
             case GlobalId::OrderedDict:
@@ -622,10 +643,12 @@ private:
     size_t n_;
     size_t pos_ = 0, op_pos_ = 0;
     const std::string& what_;
+    const UnpickleOptions& opt_;
     std::unique_ptr<Document> doc_;
     std::vector<Value*> stack_;
     std::vector<size_t> marks_;
     std::unordered_map<uint64_t, Value*> memo_;
+    std::set<std::string> seen_unknown_;
 };
 
 struct JsonCtx {
@@ -674,6 +697,7 @@ std::optional<nlohmann::json> convert(const Value* v, const std::string& path, J
             }
             return o;
         }
+        case Value::Kind::Opaque: return skip("an object of " + v->s + " is not plain data");
         default: return skip(std::string("a ") + v->kind_name() + " is not plain data");
     }
 }
@@ -704,6 +728,7 @@ const char* Value::kind_name() const {
         case Kind::Global: return "global";
         case Kind::Storage: return "storage";
         case Kind::Tensor: return "tensor";
+        case Kind::Opaque: return "opaque object";
     }
     return "?";
 }
@@ -715,8 +740,9 @@ const Value* Value::get(const std::string& key) const {
     return nullptr;
 }
 
-std::unique_ptr<Document> unpickle(const uint8_t* data, size_t size, const std::string& what) {
-    Reader r(data, size, what);
+std::unique_ptr<Document> unpickle(const uint8_t* data, size_t size, const std::string& what,
+                                   const UnpickleOptions& options) {
+    Reader r(data, size, what, options);
     return r.run();
 }
 

@@ -48,12 +48,14 @@ struct TensorInfo {
 };
 
 struct Value {
-    enum class Kind : uint8_t { None, Bool, Int, BigInt, Float, Str, Bytes, List, Tuple, Dict, Global, Storage, Tensor };
+    // Opaque: an object built from a global outside the allow-list, only in the opt-in lenient mode (nothing is
+    // called; its arguments, items and state are dropped).
+    enum class Kind : uint8_t { None, Bool, Int, BigInt, Float, Str, Bytes, List, Tuple, Dict, Global, Storage, Tensor, Opaque };
     Kind kind = Kind::None;
     bool b = false;
     int64_t i = 0;        // Int
     double f = 0.0;       // Float
-    std::string s;        // Str (UTF-8), Bytes, Global ("module.name"), BigInt (little-endian two's complement)
+    std::string s;        // Str (UTF-8), Bytes, Global / Opaque ("module.name"), BigInt (little-endian two's complement)
     GlobalId global{};    // Global
     std::vector<Value*> items;                       // List, Tuple
     std::vector<std::pair<Value*, Value*>> entries;  // Dict, insertion order
@@ -70,8 +72,16 @@ struct Document {
     Value* root = nullptr;
 };
 
+struct UnpickleOptions {
+    // false (default): a global outside the allow-list is an error naming it. true: it becomes an Opaque value and
+    // is listed in `unknown_globals`; torch storage types outside the list stay errors (their tensors are unreadable).
+    bool allow_unknown_globals = false;
+    std::vector<std::string>* unknown_globals = nullptr;
+};
+
 // Parses a pickle. `what` names the source in every error (the checkpoint path). Throws tp::Error.
-std::unique_ptr<Document> unpickle(const uint8_t* data, size_t size, const std::string& what);
+std::unique_ptr<Document> unpickle(const uint8_t* data, size_t size, const std::string& what,
+                                   const UnpickleOptions& options = {});
 
 // Converts plain data (None, bool, int, float, str, list, tuple, str-keyed dict) to JSON. Values that are not plain
 // data (tensors, bytes, big ints, non-str keys, invalid UTF-8, cycles, too deep) are skipped: a dict key is dropped

@@ -5,7 +5,8 @@
 // Layout written by torch (PyTorchStreamWriter on miniz):
 //   <archive>/data.pkl, <archive>/data/<key> for each storage (keys in sorted string order), <archive>/version ("3\n").
 //   Local headers: version 0, flags 0x0808 (data descriptor + UTF-8), method 0, time/date 0, crc and sizes 0; then a
-//   zip64 extra (0x0001) when the size or the header offset is >= 0xFFFFFFFF, then an extra field "FB" + u16 length
+//   zip64 extra (0x0001: uncompressed size, compressed size written as 0, header offset; each only when that value is
+//   >= 0xFFFFFFFF) when the size or the header offset is >= 0xFFFFFFFF, then an extra field "FB" + u16 length
 //   + 'Z' * length that pads the entry's data to a multiple of 64 bytes. After the data a data descriptor
 //   PK\7\8 + crc + sizes (u32, or u64 when the entry had the zip64 extra). The central directory repeats the real
 //   values (with a zip64 extra where needed) and is always followed by a zip64 end record + locator + end record.
@@ -253,7 +254,9 @@ void collect_state_dict(const TorchArchive& ar, const Value* dict, const std::st
 
 }  // namespace
 
-std::unique_ptr<Checkpoint> open_pytorch(const std::string& path) {
+std::unique_ptr<Checkpoint> open_pytorch(const std::string& path) { return open_pytorch(path, OpenOptions{}); }
+
+std::unique_ptr<Checkpoint> open_pytorch(const std::string& path, const OpenOptions& options) {
     auto file = std::make_shared<MappedFile>(path);
     const std::vector<ZipEntry> entries = read_zip(file->data(), file->size(), path);
 
@@ -283,7 +286,11 @@ std::unique_ptr<Checkpoint> open_pytorch(const std::string& path) {
     if (crc32_update(0, pdata, static_cast<size_t>(pkl->size)) != pkl->crc)
         fail(path, ": zip entry '", pkl->name, "' fails its CRC-32 check (corrupt file)");
 
-    auto doc = pickle::unpickle(pdata, static_cast<size_t>(pkl->size), path);
+    pickle::UnpickleOptions popt;
+    std::vector<std::string> unknown;
+    popt.allow_unknown_globals = options.allow_unknown_pickle_globals;
+    popt.unknown_globals = &unknown;
+    auto doc = pickle::unpickle(pdata, static_cast<size_t>(pkl->size), path, popt);
     const Value* root = doc->root;
     if (root->kind != Value::Kind::Dict) fail(path, ": the checkpoint's top-level object is a ", root->kind_name(), ", not a dict");
 
@@ -291,6 +298,8 @@ std::unique_ptr<Checkpoint> open_pytorch(const std::string& path) {
     ck->path = path;
     ck->format = "pytorch";
     ck->files.push_back(file);
+    for (const auto& g : unknown)
+        ck->warnings.push_back("pickle global '" + g + "' is not on the allow-list: not called, its objects are ignored");
 
     if (const Value* sd = root->get("state_dict")) {
         if (sd->kind != Value::Kind::Dict) fail(path, ": checkpoint['state_dict'] is a ", sd->kind_name(), ", not a dict");
@@ -419,7 +428,7 @@ public:
             std::string f;
             if (size >= thr_) {
                 put64(f, size);
-                put64(f, size);
+                put64(f, 0);  // miniz writes the local header before it knows the compressed size: torch files carry 0
             }
             if (cursor >= thr_) put64(f, cursor);
             put16(z64x, 0x0001);

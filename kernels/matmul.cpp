@@ -24,12 +24,23 @@ size_t gemv_scratch_floats(int64_t K) { return size_t(kGemvMaxRows) * size_t((K 
 namespace {
 
 // ---------------------------------------------------------------------------------------------------------------
-// Portable kernels: the same two algorithms in plain C++ (the compiler may vectorise them with SSE2).
+// Portable kernels: the same two algorithms with GCC/Clang generic 4-lane vectors (SSE2 on x86-64, no FMA:
+// every step is a rounded multiply then a rounded add).
 
-constexpr int GMR = 4;
+constexpr int GMR = 6;
 constexpr int GNR = 8;
 constexpr int GKC = 256;
 constexpr int GNC = 512;
+
+typedef float v4 __attribute__((vector_size(16)));
+
+inline v4 ld4(const float* p) {
+    v4 v;
+    std::memcpy(&v, p, sizeof v);
+    return v;
+}
+inline void st4(float* p, v4 v) { std::memcpy(p, &v, sizeof v); }
+inline v4 splat4(float a) { return v4{a, a, a, a}; }
 
 inline int64_t imin(int64_t a, int64_t b) { return a < b ? a : b; }
 
@@ -50,33 +61,41 @@ void g_pack_b(const MatmulProblem& p, int64_t nb0, int64_t nb1, int64_t k0, int 
                 for (int k = 0; k < kc; ++k) dst[k * GNR + j] = 0.0f;
                 continue;
             }
-            const float* src;
-            if (p.type == GGMLType::F32) {
-                src = reinterpret_cast<const float*>(p.w + size_t(n) * p.w_stride) + k0;
-            } else {
-                g_dequant_segment(p.type, p.w + size_t(n) * p.w_stride, k0, kc, tmp);
-                src = tmp;
-            }
-            for (int k = 0; k < kc; ++k) dst[k * GNR + j] = src[k];
+            g_dequant_segment(p.type, p.w + size_t(n) * p.w_stride, k0, kc, tmp);
+            for (int k = 0; k < kc; ++k) dst[k * GNR + j] = tmp[k];
         }
     }
 }
 
+// c[i, j] (i < R, j < nv) = (accumulate ? c : 0) + sum_k x[i, k] * bp[k, j] in k order, + bias[j].
 template <int R>
 void g_ukernel(int kc, const float* x, int64_t ldx, const float* bp, float* c, int64_t ldc, int nv, bool accumulate,
                const float* bias) {
-    float t[R][GNR];
-    for (int i = 0; i < R; ++i)
-        for (int j = 0; j < GNR; ++j) t[i][j] = (accumulate && j < nv) ? c[i * ldc + j] : 0.0f;
+    v4 t0[R], t1[R];
+    for (int i = 0; i < R; ++i) {
+        float row[GNR] = {};
+        if (accumulate)
+            for (int j = 0; j < nv; ++j) row[j] = c[i * ldc + j];
+        t0[i] = ld4(row);
+        t1[i] = ld4(row + 4);
+    }
     for (int k = 0; k < kc; ++k) {
-        const float* b = bp + k * GNR;
+        const v4 b0 = ld4(bp + k * GNR), b1 = ld4(bp + k * GNR + 4);
         for (int i = 0; i < R; ++i) {
-            const float a = x[i * ldx + k];
-            for (int j = 0; j < GNR; ++j) t[i][j] += a * b[j];
+            const v4 a = splat4(x[i * ldx + k]);
+            t0[i] += a * b0;
+            t1[i] += a * b1;
         }
     }
-    for (int i = 0; i < R; ++i)
-        for (int j = 0; j < nv; ++j) c[i * ldc + j] = bias ? t[i][j] + bias[j] : t[i][j];
+    float bb[GNR] = {};
+    if (bias)
+        for (int j = 0; j < nv; ++j) bb[j] = bias[j];
+    for (int i = 0; i < R; ++i) {
+        float row[GNR];
+        st4(row, bias ? t0[i] + ld4(bb) : t0[i]);
+        st4(row + 4, bias ? t1[i] + ld4(bb + 4) : t1[i]);
+        for (int j = 0; j < nv; ++j) c[i * ldc + j] = row[j];
+    }
 }
 
 void g_gemm(const MatmulProblem& p, int64_t m0, int64_t m1, int64_t n0, int64_t n1, float* scratch) {
@@ -97,6 +116,8 @@ void g_gemm(const MatmulProblem& p, int64_t m0, int64_t m1, int64_t n0, int64_t 
                     float* c = p.y + mb * p.ldy + jb;
                     const float* bias = (last && p.bias) ? p.bias + jb : nullptr;
                     switch (r) {
+                        case 6: g_ukernel<6>(kc, xa, p.ldx, b, c, p.ldy, nv, accumulate, bias); break;
+                        case 5: g_ukernel<5>(kc, xa, p.ldx, b, c, p.ldy, nv, accumulate, bias); break;
                         case 4: g_ukernel<4>(kc, xa, p.ldx, b, c, p.ldy, nv, accumulate, bias); break;
                         case 3: g_ukernel<3>(kc, xa, p.ldx, b, c, p.ldy, nv, accumulate, bias); break;
                         case 2: g_ukernel<2>(kc, xa, p.ldx, b, c, p.ldy, nv, accumulate, bias); break;
@@ -108,20 +129,33 @@ void g_gemm(const MatmulProblem& p, int64_t m0, int64_t m1, int64_t n0, int64_t 
     }
 }
 
-// One output element: 8 lane partial sums (lane l takes k = l mod 8), then a fixed tree.
+// Dot products of one x row with GN weight rows: 8 lane partial sums per element (lane l takes k = l mod 8; the
+// tail is zero-padded), then a fixed tree: (l0 + l4) + (l2 + l6) + ((l1 + l5) + (l3 + l7)).
 template <int GN>
 void g_dot(const float* x, const float* const* w, int64_t K, float* out) {
-    float acc[GN][8] = {};
+    v4 lo[GN], hi[GN];
+    for (int n = 0; n < GN; ++n) lo[n] = hi[n] = v4{0, 0, 0, 0};
     int64_t k = 0;
-    for (; k + 8 <= K; k += 8)
-        for (int n = 0; n < GN; ++n)
-            for (int l = 0; l < 8; ++l) acc[n][l] += x[k + l] * w[n][k + l];
-    for (int l = 0; k + l < K; ++l)
-        for (int n = 0; n < GN; ++n) acc[n][l] += x[k + l] * w[n][k + l];
+    for (; k + 8 <= K; k += 8) {
+        const v4 x0 = ld4(x + k), x1 = ld4(x + k + 4);
+        for (int n = 0; n < GN; ++n) {
+            lo[n] += x0 * ld4(w[n] + k);
+            hi[n] += x1 * ld4(w[n] + k + 4);
+        }
+    }
+    if (k < K) {
+        float xt[8] = {}, wt[8];
+        for (int64_t l = 0; k + l < K; ++l) xt[l] = x[k + l];
+        for (int n = 0; n < GN; ++n) {
+            for (int64_t l = 0; l < 8; ++l) wt[l] = k + l < K ? w[n][k + l] : 0.0f;
+            lo[n] += ld4(xt) * ld4(wt);
+            hi[n] += ld4(xt + 4) * ld4(wt + 4);
+        }
+    }
     for (int n = 0; n < GN; ++n) {
-        const float* a = acc[n];
-        const float s0 = a[0] + a[4], s1 = a[1] + a[5], s2 = a[2] + a[6], s3 = a[3] + a[7];
-        out[n] = (s0 + s2) + (s1 + s3);
+        float s[4];
+        st4(s, lo[n] + hi[n]);
+        out[n] = (s[0] + s[2]) + (s[1] + s[3]);
     }
 }
 
@@ -167,8 +201,9 @@ namespace {
 using kern::IsaKernels;
 using kern::MatmulProblem;
 
-// M at or below this uses the GEMV-style path.
-constexpr int64_t kSmallM = 16;
+// Path choice by shape (measured on Zen 4, AVX-512 and AVX2 alike): the dot-product kernel needs no packing and
+// wins for few rows, and up to ~32 rows when K is long enough to amortise its horizontal sums.
+bool use_gemv(int64_t M, int64_t K) { return M <= 16 || (M <= 32 && K >= 1024); }
 // Below this many multiply-adds per thread, extra threads cost more than they save.
 constexpr double kMinMacsPerThread = 1 << 18;
 
@@ -250,7 +285,7 @@ void matmul(const float* x, int64_t M, int64_t ldx, const WeightRef& W, const fl
     const double macs = double(M) * double(N) * double(K);
     if (macs < kMinMacsPerThread * T) T = std::max(1, int(macs / kMinMacsPerThread));
 
-    if (M <= kSmallM) {
+    if (use_gemv(M, K)) {
         // Columns in groups of kGemvMaxRows, contiguous ranges per task.
         const int64_t units = (N + kern::kGemvMaxRows - 1) / kern::kGemvMaxRows;
         const int tasks = int(std::min<int64_t>(T, units));

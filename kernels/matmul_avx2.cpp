@@ -122,7 +122,15 @@ inline void transpose8(const float* const* src, int64_t off, float* dst, int64_t
 // Packs weight columns [nb0, nb1) x depth [k0, k0 + kc) into consecutive kc x NR panels: bp[k * NR + j].
 void pack_b(const MatmulProblem& p, int64_t nb0, int64_t nb1, int64_t k0, int kc, float* bp, float* tmp,
             const float* zeros) {
+    const size_t seg_bytes = p.w_stride * size_t(kc) / size_t(p.K);  // bytes of one row's [k0, k0 + kc)
+    const size_t seg_off = p.w_stride * size_t(k0) / size_t(p.K);
     for (int64_t jb = nb0; jb < nb1; jb += NR) {
+        // Prefetch the next panel's row segments: NR short strided reads are too irregular for the hardware
+        // prefetcher, and the weights usually come from L3 or DRAM.
+        for (int64_t n = jb + NR; n < jb + 2 * NR && n < nb1; ++n) {
+            const char* s = reinterpret_cast<const char*>(p.w + size_t(n) * p.w_stride + seg_off);
+            for (size_t b = 0; b < seg_bytes; b += 64) _mm_prefetch(s + b, _MM_HINT_T0);
+        }
         const float* rows[NR];
         for (int j = 0; j < NR; ++j) {
             const int64_t n = jb + j;

@@ -124,7 +124,15 @@ inline void transpose8(const float* const* src, int64_t off, float* dst, int64_t
 // Columns past nb1 are zero.
 void pack_b(const MatmulProblem& p, int64_t nb0, int64_t nb1, int64_t k0, int kc, float* bp, float* tmp,
             const float* zeros) {
+    const size_t seg_bytes = p.w_stride * size_t(kc) / size_t(p.K);  // bytes of one row's [k0, k0 + kc)
+    const size_t seg_off = p.w_stride * size_t(k0) / size_t(p.K);
     for (int64_t jb = nb0; jb < nb1; jb += NR) {
+        // Prefetch the next panel's row segments: NR short strided reads are too irregular for the hardware
+        // prefetcher, and the weights usually come from L3 or DRAM.
+        for (int64_t n = jb + NR; n < jb + 2 * NR && n < nb1; ++n) {
+            const char* s = reinterpret_cast<const char*>(p.w + size_t(n) * p.w_stride + seg_off);
+            for (size_t b = 0; b < seg_bytes; b += 64) _mm_prefetch(s + b, _MM_HINT_T0);
+        }
         const float* rows[NR];
         for (int j = 0; j < NR; ++j) {
             const int64_t n = jb + j;
@@ -295,14 +303,25 @@ void dot_store(const MatmulProblem& p, int64_t mb, int64_t nb, const float* cons
 }
 
 // All M rows against GN weight rows starting at nb, GMX activation rows at a time.
+// All M rows against GN weight rows starting at nb, in near-equal groups of at most GMX rows (M = 10 runs as
+// 5 + 5, keeping 20 accumulators busy instead of 4 + 4 + 2).
 template <int GN, int GMX>
 void dot_rows(const MatmulProblem& p, int64_t nb, const float* const* rows) {
+    const int64_t groups = (p.M + GMX - 1) / GMX;
     int64_t mb = 0;
-    for (; mb + GMX <= p.M; mb += GMX) dot_store<GMX, GN>(p, mb, nb, rows);
-    const int64_t rem = p.M - mb;
-    if constexpr (GMX > 1) if (rem == 1) dot_store<1, GN>(p, mb, nb, rows);
-    if constexpr (GMX > 2) if (rem == 2) dot_store<2, GN>(p, mb, nb, rows);
-    if constexpr (GMX > 3) if (rem == 3) dot_store<3, GN>(p, mb, nb, rows);
+    for (int64_t g = 0; g < groups; ++g) {
+        const int64_t gm = (p.M - mb) / (groups - g) + ((p.M - mb) % (groups - g) ? 1 : 0);
+        switch (gm) {
+            case 1: dot_store<1, GN>(p, mb, nb, rows); break;
+            case 2: dot_store<2 <= GMX ? 2 : 1, GN>(p, mb, nb, rows); break;
+            case 3: dot_store<3 <= GMX ? 3 : 1, GN>(p, mb, nb, rows); break;
+            case 4: dot_store<4 <= GMX ? 4 : 1, GN>(p, mb, nb, rows); break;
+            case 5: dot_store<5 <= GMX ? 5 : 1, GN>(p, mb, nb, rows); break;
+            case 6: dot_store<6 <= GMX ? 6 : 1, GN>(p, mb, nb, rows); break;
+            default: break;  // gm <= GMX <= 6
+        }
+        mb += gm;
+    }
 }
 
 void gemv(const MatmulProblem& p, int64_t n0, int64_t n1, float* scratch) {
@@ -323,9 +342,9 @@ void gemv(const MatmulProblem& p, int64_t n0, int64_t n1, float* scratch) {
         if (g == 8) {
             dot_rows<8, 2>(p, nb, rows);
         } else if (g == 4) {
-            dot_rows<4, 4>(p, nb, rows);
+            dot_rows<4, 6>(p, nb, rows);
         } else {
-            for (int j = 0; j < g; ++j) dot_rows<1, 4>(p, nb + j, rows + j);
+            for (int j = 0; j < g; ++j) dot_rows<1, 6>(p, nb + j, rows + j);
         }
     }
 }

@@ -66,30 +66,6 @@ void dwconv_residual(float* x, int H, int W, int C, const DavitSubBlock&, const 
     add_inplace(x, tmp.data(), static_cast<int64_t>(n));
 }
 
-// Single-head attention of nq queries over nk keys (rows of length hd, row strides given), out[nq, hd] (stride
-// ldo). Scores in `scores` (nq * nk). q is expected pre-scaled.
-void attention_head(const float* q, int ldq, const float* k, int ldk, const float* v, int ldv, int nq, int nk, int hd,
-                    float* out, int ldo, float* scores) {
-    for (int i = 0; i < nq; ++i) {
-        float* srow = scores + static_cast<size_t>(i) * nk;
-        const float* qi = q + static_cast<size_t>(i) * ldq;
-        for (int j = 0; j < nk; ++j) {
-            const float* kj = k + static_cast<size_t>(j) * ldk;
-            float acc = 0.0f;
-            for (int d = 0; d < hd; ++d) acc += qi[d] * kj[d];
-            srow[j] = acc;
-        }
-        softmax_row(srow, nk);
-        float* oi = out + static_cast<size_t>(i) * ldo;
-        for (int d = 0; d < hd; ++d) oi[d] = 0.0f;
-        for (int j = 0; j < nk; ++j) {
-            const float p = srow[j];
-            const float* vj = v + static_cast<size_t>(j) * ldv;
-            for (int d = 0; d < hd; ++d) oi[d] += p * vj[d];
-        }
-    }
-}
-
 // x += WindowAttention(LN(x)): zero padding to multiples of the window AFTER the norm, no mask (spec 1.2).
 void window_attention_residual(float* x, int H, int W, int C, int heads, int ws, const DavitSubBlock& b,
                                DavitScratch& s, ThreadPool* pool, double eps) {
@@ -111,18 +87,32 @@ void window_attention_residual(float* x, int H, int W, int C, int heads, int ws,
     // Attention output goes straight back to the (cropped) token grid, in s.t0.
     const int n_tasks = nw * heads;
     const int n_workers = pool ? pool->size() : 1;
-    s.attn.resize(static_cast<size_t>(n_workers) * (N * N + N * hd));
+    // Per task (window, head): S = Q K^T and O = P V through the matmul kernel (no pool inside: the tasks
+    // themselves are spread over the workers). Per-worker scratch: scores N x N, q / k N x hd, v^T hd x N.
+    const size_t per_worker = static_cast<size_t>(N) * N + 3 * static_cast<size_t>(N) * hd;
+    s.attn.resize(static_cast<size_t>(n_workers) * per_worker);
     auto task = [&](int64_t begin, int64_t end, int worker) {
-        float* scores = &s.attn[static_cast<size_t>(worker) * (N * N + N * hd)];
+        float* scores = &s.attn[static_cast<size_t>(worker) * per_worker];
         float* qbuf = scores + static_cast<size_t>(N) * N;
+        float* kbuf = qbuf + static_cast<size_t>(N) * hd;
+        float* vt = kbuf + static_cast<size_t>(N) * hd;
         for (int64_t t = begin; t < end; ++t) {
             const int wi = static_cast<int>(t / heads), hh = static_cast<int>(t % heads);
             const float* base = &s.qkv[static_cast<size_t>(wi) * N * 3 * C];
-            for (int i = 0; i < N; ++i)
-                for (int d = 0; d < hd; ++d) qbuf[i * hd + d] = base[static_cast<size_t>(i) * 3 * C + hh * hd + d] * scale;
-            // Output rows of this window/head are written into win (now free) at [wi, i, hh*hd + d].
-            attention_head(qbuf, hd, base + C + hh * hd, 3 * C, base + 2 * C + hh * hd, 3 * C, N, N, hd,
-                           &s.win[static_cast<size_t>(wi) * N * C + hh * hd], C, scores);
+            for (int i = 0; i < N; ++i) {
+                const float* row = base + static_cast<size_t>(i) * 3 * C + hh * hd;
+                for (int d = 0; d < hd; ++d) {
+                    qbuf[i * hd + d] = row[d] * scale;
+                    kbuf[i * hd + d] = row[C + d];
+                    vt[static_cast<size_t>(d) * N + i] = row[2 * C + d];
+                }
+            }
+            matmul(qbuf, N, hd, WeightRef{GGMLType::F32, kbuf, N, hd}, nullptr, scores, N, nullptr);
+            for (int i = 0; i < N; ++i) softmax_row(scores + static_cast<size_t>(i) * N, N);
+            // Output rows of this window/head go into win (its normalised tokens were consumed by qkv) at
+            // [wi, i, hh*hd + d].
+            matmul(scores, N, N, WeightRef{GGMLType::F32, vt, hd, N}, nullptr,
+                   &s.win[static_cast<size_t>(wi) * N * C + hh * hd], C, nullptr);
         }
     };
     if (pool)

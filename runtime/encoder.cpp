@@ -1,6 +1,8 @@
 #include "runtime/encoder.h"
 
+#include <algorithm>
 #include <cmath>
+#include <cstring>
 
 #include "formats/error.h"
 
@@ -10,34 +12,34 @@ void multi_head_attention(const float* q, const float* k, const float* v, int nq
                           bool causal, float* out, std::vector<float>& scores, ThreadPool* pool) {
     const int W = heads * hd;
     const int n_workers = pool ? pool->size() : 1;
-    scores.resize(static_cast<size_t>(n_workers) * nk);
+    // Per worker: scores nq x nk, and the head's q, k (rows) and v^T gathered contiguous for the matmul kernel.
+    const size_t per_worker = static_cast<size_t>(nq) * nk + static_cast<size_t>(nq) * hd + 2 * static_cast<size_t>(nk) * hd;
+    scores.resize(static_cast<size_t>(n_workers) * per_worker);
     auto task = [&](int64_t begin, int64_t end, int worker) {
-        float* srow = &scores[static_cast<size_t>(worker) * nk];
-        for (int64_t t = begin; t < end; ++t) {
-            const int h = static_cast<int>(t / nq), i = static_cast<int>(t % nq);
-            const float* qi = q + static_cast<size_t>(i) * W + h * hd;
-            const int nkeys = causal ? std::min(nk, i + 1) : nk;
-            for (int j = 0; j < nkeys; ++j) {
-                const float* kj = k + static_cast<size_t>(j) * W + h * hd;
-                float acc = 0.0f;
-                for (int d = 0; d < hd; ++d) acc += qi[d] * kj[d];
-                srow[j] = acc;
+        float* S = &scores[static_cast<size_t>(worker) * per_worker];
+        float* qh = S + static_cast<size_t>(nq) * nk;
+        float* kh = qh + static_cast<size_t>(nq) * hd;
+        float* vt = kh + static_cast<size_t>(nk) * hd;
+        for (int64_t h = begin; h < end; ++h) {
+            for (int i = 0; i < nq; ++i) std::memcpy(qh + static_cast<size_t>(i) * hd, q + static_cast<size_t>(i) * W + h * hd, sizeof(float) * hd);
+            for (int j = 0; j < nk; ++j) {
+                std::memcpy(kh + static_cast<size_t>(j) * hd, k + static_cast<size_t>(j) * W + h * hd, sizeof(float) * hd);
+                for (int d = 0; d < hd; ++d) vt[static_cast<size_t>(d) * nk + j] = v[static_cast<size_t>(j) * W + h * hd + d];
             }
-            softmax_row(srow, nkeys);
-            float* oi = out + static_cast<size_t>(i) * W + h * hd;
-            for (int d = 0; d < hd; ++d) oi[d] = 0.0f;
-            for (int j = 0; j < nkeys; ++j) {
-                const float p = srow[j];
-                const float* vj = v + static_cast<size_t>(j) * W + h * hd;
-                for (int d = 0; d < hd; ++d) oi[d] += p * vj[d];
+            matmul(qh, nq, hd, WeightRef{GGMLType::F32, kh, nk, hd}, nullptr, S, nk, nullptr);
+            for (int i = 0; i < nq; ++i) {
+                float* row = S + static_cast<size_t>(i) * nk;
+                const int visible = causal ? std::min(nk, i + 1) : nk;
+                softmax_row(row, visible);
+                for (int j = visible; j < nk; ++j) row[j] = 0.0f;  // masked keys get exactly zero weight
             }
+            matmul(S, nq, nk, WeightRef{GGMLType::F32, vt, hd, nk}, nullptr, out + h * hd, W, nullptr);
         }
     };
-    const int64_t n_tasks = static_cast<int64_t>(heads) * nq;
     if (pool)
-        pool->parallel_for(n_tasks, task);
+        pool->parallel_for(heads, task);
     else
-        task(0, n_tasks, 0);
+        task(0, heads, 0);
 }
 
 void encoder_forward(const Model& m, float* x, int N, EncoderScratch& s, ThreadPool* pool) {

@@ -188,11 +188,13 @@ TEST(Matmul, AllTypesIsasAndShapesMatchReference) {
     const std::vector<Shape> block_shapes = {
         {1, 1, 32},    {1, 37, 64},   {2, 9, 96},    {3, 5, 32},     {5, 17, 128},  {10, 64, 288},
         {16, 33, 64},  {17, 31, 96},  {23, 47, 320}, {50, 100, 544}, {13, 3, 800},  {197, 70, 64},
-        {40, 600, 96}, {64, 64, 64},  {7, 1, 32},    {25, 1, 64},    {12, 32, 256}, {36, 64, 512}};
+        {40, 600, 96}, {64, 64, 64},  {7, 1, 32},    {25, 1, 64},    {12, 32, 256}, {36, 64, 512},
+        {20, 9, 1024}, {32, 40, 1056}};
     // Plain types allow any K.
     const std::vector<Shape> plain_shapes = {
         {1, 1, 1},    {1, 3, 7},      {2, 5, 15},     {4, 9, 17},   {10, 33, 147}, {16, 1, 300}, {17, 2, 3},
-        {30, 40, 147}, {49, 49, 32}, {64, 144, 33},  {100, 20, 257}, {13, 600, 24}, {3, 7, 513}};
+        {30, 40, 147}, {49, 49, 32}, {64, 144, 33},  {100, 20, 257}, {13, 600, 24}, {3, 7, 513},
+        {24, 7, 1030}};
     for (Isa isa : supported_isas()) {
         tp::set_active_isa(isa);
         for (GGMLType t : kTypes) {
@@ -250,7 +252,7 @@ TEST(Matmul, BitwiseIdenticalForAnyThreadCount) {
     };
     // Big enough that 2 and 3 threads really split the work (N split, M split and both).
     const std::vector<Shape> shapes = {{10, 300, 512}, {3, 1000, 256}, {100, 200, 320}, {197, 70, 288},
-                                       {400, 32, 256}, {61, 96, 544},  {16, 517, 96}};
+                                       {400, 32, 256}, {61, 96, 544},  {16, 517, 96},  {27, 100, 1024}};
     tp::ThreadPool p1(1), p2(2), p3(3);
     for (Isa isa : supported_isas()) {
         tp::set_active_isa(isa);

@@ -166,6 +166,34 @@ TEST(PyTorch, ForbiddenGlobalIsRefusedByName) {
     expect_error([&] { tp::open_checkpoint(p); }, {p, "forbidden global 'posix.system'"});
 }
 
+// hyper_parameters with (stand-ins for) OmegaConf / Lightning objects and a function in the scheduler state:
+// refused by default, readable on request with those objects dropped.
+TEST(PyTorch, UnknownGlobalsAreErrorsUnlessExplicitlyAllowed) {
+    const std::string p = fixture("unknown_globals.ckpt");
+    expect_error([&] { tp::open_checkpoint(p); }, {p, "forbidden global 'omegaconf.dictconfig.DictConfig'"});
+    tp::OpenOptions opt;
+    opt.allow_unknown_pickle_globals = true;
+    auto ck = tp::open_checkpoint(p, opt);
+    ASSERT_EQ(ck->tensors.size(), 1u);
+    EXPECT_EQ(f32(ck->tensors[0]), (std::vector<float>{1.0f, 2.0f}));
+    ASSERT_EQ(ck->ema_weights.size(), 1u);
+    EXPECT_EQ(f32(ck->ema_weights[0]), (std::vector<float>{3.0f, 6.0f}));
+    ASSERT_TRUE(ck->config.has_value());
+    EXPECT_EQ(*ck->config, nlohmann::json({{"dit_dim", 64}}));
+    std::string warnings;
+    for (const auto& s : ck->warnings) warnings += s + "\n";
+    for (const char* w : {"'omegaconf.dictconfig.DictConfig'", "'lightning.fabric.utilities.data.AttributeDict'",
+                          "'__builtin__.getattr'", "hyper_parameters.optimizer", "hyper_parameters.misc"})
+        EXPECT_NE(warnings.find(w), std::string::npos) << w << "\n" << warnings;
+    // Storage types stay strict even then: their tensors could not be read.
+    using namespace std::string_literals;
+    const std::string pk = "\x80\x02" "ctorch\nFloat8_e4m3fnStorage\n."s;
+    tp::pickle::UnpickleOptions po;
+    po.allow_unknown_globals = true;
+    expect_error([&] { tp::pickle::unpickle(reinterpret_cast<const uint8_t*>(pk.data()), pk.size(), "mem", po); },
+                 {"unsupported tensor storage type 'torch.Float8_e4m3fnStorage'"});
+}
+
 TEST(PyTorch, CompressedEntryIsRefused) {
     const std::string p = fixture("deflated.pt");
     expect_error([&] { tp::open_pytorch(p); }, {p, "'plain/data.pkl' is compressed"});

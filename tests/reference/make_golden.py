@@ -4,7 +4,7 @@
   /usr/bin/python3 tests/reference/make_golden.py --cli build/bin/thinkproprio
 
 Checkpoints: (a) the trained tiny checkpoint in shared/testdata/trained-tiny, (b) `<cli> synth --config tiny --seed 7`,
-(c) `<cli> synth --config tiny --seed 8 --flower`.  (b)/(c) are skipped with a warning when the CLI has no `synth`
+(c) `<cli> synth --config tiny --seed 11 --flower` (seed 8 was dropped: its random channel-attention weights amplify float32 rounding ~40x, so even torch float32 misses the float64 actions by 2.5e-4).  (b)/(c) are skipped with a warning when the CLI has no `synth`
 command (use --only-trained to skip them on purpose).  See tests/reference/README.md.
 """
 import argparse
@@ -98,7 +98,7 @@ def recommend(observed, scale):
 
 
 def save(d, name, arr):
-    np.save(os.path.join(d, name), arr)
+    np.save(os.path.join(d, name), np.ascontiguousarray(arr))  # always C order (fortran_order False)
 
 
 def gen_case(outdir, name, model, model32, ck_info, size, scene_seed, instruction, pseed, nseed, tok_ids,
@@ -118,9 +118,9 @@ def gen_case(outdir, name, model, model32, ck_info, size, scene_seed, instructio
     save(d, "gripper_u8.npy", gr)
     noise = np.random.RandomState(nseed).standard_normal((cfg["act_window"], cfg["action_dim"])).astype(np.float32)
     save(d, "noise.npy", noise)
-    q = None if model.flower_mode else make_proprio(cfg, pseed)
+    q = make_proprio(cfg, pseed)  # FLOWER mode: recorded and passed, but unused by the model
     r = model.run(st, gr, tok_ids, q, noise)
-    if with_pixel:  # 600 kB at 224 px: stored once per (checkpoint, image size) to keep the folder small
+    if with_pixel:  # 600 kB at 224 px; --pixel-first-only keeps it in one case per (checkpoint, size)
         save(d, "pixel_static.npy", f32(r["pixel_static"]))
     save(d, "davit_static.npy", f32(r["davit_static"]))
     save(d, "visual_tokens.npy", f32(r["visual_tokens"]))
@@ -145,12 +145,12 @@ def gen_case(outdir, name, model, model32, ck_info, size, scene_seed, instructio
     }
     if ck_info.get("synth_cmd"):
         meta["synth_args"] = ck_info["synth_cmd"]
+    meta["proprio"] = [float(x) for x in q]
+    meta["proprio_used"] = not model.flower_mode
     if model.flower_mode:
-        meta["proprio"] = None
         meta["proprio_ids"] = None
     else:
         sel = r["selector"]
-        meta["proprio"] = [float(x) for x in q]
         meta["proprio_ids"] = [int(x) for x in r["proprio_ids"]]
         meta["proprio_bin_position"] = [float(x) for x in r["proprio_bin_pos"]]
         meta["kept"] = {"lang": np.nonzero(sel["lang"]["mask"])[0].tolist(),
@@ -275,8 +275,8 @@ def main():
     ap.add_argument("--only-trained", action="store_true")
     ap.add_argument("--cases", help="comma-separated case names (default all)")
     ap.add_argument("--no-resize", action="store_true")
-    ap.add_argument("--pixel-all", action="store_true",
-                    help="write pixel_static.npy in every case (default: first case of each checkpoint x size)")
+    ap.add_argument("--pixel-first-only", action="store_true",
+                    help="write pixel_static.npy only in the first case of each checkpoint x size (saves ~2.7 MB)")
     a = ap.parse_args()
     torch.set_num_threads(2)
     os.makedirs(a.out, exist_ok=True)
@@ -302,7 +302,7 @@ def main():
     if not synth_ok and need - {"trained"}:
         print("WARNING: %s has no working 'synth' command: skipping synth cases" % a.cli, file=sys.stderr)
     for which, args, fname in (("synth", ["--config", "tiny", "--seed", "7"], "synth-tiny.safetensors"),
-                               ("flower", ["--config", "tiny", "--seed", "8", "--flower"], "synth-flower.safetensors")):
+                               ("flower", ["--config", "tiny", "--seed", "11", "--flower"], "synth-flower.safetensors")):
         if which not in need or not synth_ok:
             continue
         path = os.path.join(tmp, fname)
@@ -319,7 +319,7 @@ def main():
         if which not in models:
             continue
         m64, m32, info = models[which]
-        with_pixel = a.pixel_all or (which, size) not in pixel_done
+        with_pixel = (not a.pixel_first_only) or (which, size) not in pixel_done
         pixel_done.add((which, size))
         meta = gen_case(a.out, name, m64, m32, info, size, sseed, instr, pseed, nseed, tid, with_pixel)
         summary.append((name, meta.get("counts"), meta["n_encoder_tokens"], len(meta["token_ids"])))

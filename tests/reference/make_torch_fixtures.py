@@ -11,6 +11,7 @@ import os
 import pickle
 import struct
 import sys
+import types
 import zipfile
 
 import numpy as np
@@ -101,6 +102,36 @@ def lightning_checkpoint():
     }
 
 
+def fake_class(module, name, base=object):
+    """A class that pickles as `module.name` (stand-ins for OmegaConf / Lightning classes, which are not installed)."""
+    parts = module.split(".")
+    for i in range(1, len(parts) + 1):
+        sub = ".".join(parts[:i])
+        if sub not in sys.modules:
+            sys.modules[sub] = types.ModuleType(sub)
+            if i > 1:
+                setattr(sys.modules[".".join(parts[:i - 1])], parts[i - 1], sys.modules[sub])
+    cls = type(name, (base,), {})
+    cls.__module__ = module
+    cls.__qualname__ = name
+    setattr(sys.modules[module], name, cls)
+    return cls
+
+
+def lenient_checkpoint():
+    DictConfig = fake_class("omegaconf.dictconfig", "DictConfig")
+    AttributeDict = fake_class("lightning.fabric.utilities.data", "AttributeDict", dict)
+    cfg = DictConfig()  # NEWOBJ + BUILD
+    cfg._content = {"lr": 1e-4}
+    misc = AttributeDict(a=1)  # NEWOBJ + SETITEMS on the object
+    return {
+        "state_dict": collections.OrderedDict(w=torch.tensor([1.0, 2.0])),
+        "hyper_parameters": {"dit_dim": 64, "optimizer": cfg, "misc": misc},
+        "lr_schedulers": [{"fn": torch.mean}],
+        "callbacks": {"EMA": {"ema_weights": [torch.tensor([3.0, 6.0])]}},
+    }
+
+
 class Evil:
     def __reduce__(self):
         return (os.system, ("echo pwned",))
@@ -128,14 +159,20 @@ class FakePickler(pickle.Pickler):
         return None
 
 
+def writestr(z, name, data, compress=zipfile.ZIP_STORED):
+    info = zipfile.ZipInfo(name, date_time=(1980, 1, 1, 0, 0, 0))  # fixed timestamp: reproducible fixtures
+    info.compress_type = compress
+    z.writestr(info, data)
+
+
 def crafted(name, tensor, records):
     buf = io.BytesIO()
     FakePickler(buf, protocol=2).dump({"state_dict": collections.OrderedDict(w=tensor)})
     with zipfile.ZipFile(path(name), "w", zipfile.ZIP_STORED) as z:
-        z.writestr("archive/data.pkl", buf.getvalue())
+        writestr(z, "archive/data.pkl", buf.getvalue())
         for k, v in records.items():
-            z.writestr("archive/data/" + k, v)
-        z.writestr("archive/version", "3\n")
+            writestr(z, "archive/data/" + k, v)
+        writestr(z, "archive/version", "3\n")
 
 
 def write_safetensors(name):
@@ -180,10 +217,11 @@ def main():
     torch.save(plain_state_dict(), path("plain.pt"))
     torch.save(lightning_checkpoint(), path("lightning.ckpt"))
     torch.save({"state_dict": {"w": torch.ones(1)}, "payload": Evil()}, path("forbidden.pt"))
+    torch.save(lenient_checkpoint(), path("unknown_globals.ckpt"))
     # The same archive as plain.pt, re-zipped with deflate.
     with zipfile.ZipFile(path("plain.pt")) as src, zipfile.ZipFile(path("deflated.pt"), "w", zipfile.ZIP_DEFLATED) as dst:
         for info in src.infolist():
-            dst.writestr(info.filename, src.read(info.filename))
+            writestr(dst, info.filename, src.read(info.filename), zipfile.ZIP_DEFLATED)
     floats4 = struct.pack("<4f", 1, 2, 3, 4)
     crafted("bad_bounds.pt", FakeTensor(FakeStorage("0", 4), 0, (3, 3), (3, 1)), {"0": floats4})
     crafted("bad_offset.pt", FakeTensor(FakeStorage("0", 4), 3, (2,), (1,)), {"0": floats4})
