@@ -3,7 +3,7 @@ BUILD ?= build
 JOBS  ?= $(shell nproc)
 CMAKE_FLAGS ?= -DCMAKE_BUILD_TYPE=Release
 
-.PHONY: all deps build test demo clean bench-full
+.PHONY: all deps build test demo clean full-size
 
 all: build
 
@@ -19,6 +19,10 @@ test: build
 
 demo: build
 	@bash scripts/demo.sh $(BUILD)
+
+# Full-size (~0.95 B parameters) synth / convert / run with timings and peak RSS; slow, not part of `make test`.
+full-size: build
+	@bash scripts/full_size.sh $(BUILD)
 
 clean:
 	rm -rf $(BUILD)

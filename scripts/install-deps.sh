@@ -13,6 +13,7 @@ packages=(
   libcli11-dev                       # command-line parsing
   libgtest-dev                       # unit tests
   nodejs npm                         # independent GGUF reader used by one test
+  time                               # GNU time: wall time and peak RSS in `make full-size`
 )
 
 missing=()
