@@ -21,7 +21,9 @@ const CpuFeatures& cpu_features();
 
 enum class Isa { Scalar = 0, AVX2 = 1, AVX512 = 2 };
 const char* isa_name(Isa isa);
-Isa best_isa();                 // from cpu_features(); honours env THINKPROPRIO_ISA=scalar|avx2|avx512 (capped)
+// From cpu_features(); honours env THINKPROPRIO_ISA=scalar|avx2|avx512|auto (capped at what the CPU has; any
+// other value throws tp::Error naming it). active_isa() starts as best_isa().
+Isa best_isa();
 bool isa_supported(Isa isa);    // the CPU (and OS) can run this ISA's kernels; Scalar always
 Isa active_isa();               // what the dispatch uses now
 void set_active_isa(Isa isa);   // tests and bench; throws tp::Error when the CPU lacks it
@@ -36,7 +38,9 @@ public:
     ThreadPool(const ThreadPool&) = delete;
     ThreadPool& operator=(const ThreadPool&) = delete;
     int size() const { return n_threads_; }
-    // fn(begin, end, worker_index). Blocks until all chunks are done. Exceptions in fn are re-thrown here.
+    // fn(begin, end, worker_index). Blocks until all chunks are done. Exceptions in fn are re-thrown here (the
+    // lowest chunk's, after every chunk has finished). n <= 0 calls nothing; n < size() uses n workers. Called from
+    // inside one of this pool's own chunks it runs the chunks inline, in order; concurrent callers are serialised.
     void parallel_for(int64_t n, const std::function<void(int64_t, int64_t, int)>& fn);
 
 private:
@@ -56,7 +60,10 @@ struct WeightRef {
 
 // y[m*ldy + n] = sum_k x[m*ldx + k] * W[n, k] + (bias ? bias[n] : 0), for m < M, n < W.rows.
 // Activations are f32; weights of any type are widened to f32 (no activation quantisation), accumulation in f32.
-// pool may be null (single thread).
+// Weight types: F32, F16, BF16 (any K), Q8_0, Q4_0 (K a multiple of 32); others throw tp::Error. y must not
+// overlap x, W or bias; y's padding (columns N..ldy-1) is never written. pool may be null (single thread).
+// For a given active ISA, results are bitwise identical for every pool size; the kernel (GEMV-style dot products
+// for few rows, packed register-tiled GEMM otherwise, see kernels/matmul.cpp) is chosen from M and K only.
 void matmul(const float* x, int64_t M, int64_t ldx, const WeightRef& W, const float* bias, float* y, int64_t ldy,
             ThreadPool* pool);
 // Plain scalar reference of the same contract (double accumulation is NOT used: same f32 maths, naive order).

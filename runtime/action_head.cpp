@@ -102,7 +102,8 @@ void action_context(const Model& m, const float* features, int N, ActionContext&
     const ActionWeights& a = m.action;
     const int D = c.text_d, A = c.dit_dim, hd = c.dit_head_dim, heads = c.dit_heads;
     ctx.n_tokens = N;
-    std::vector<float> normed(static_cast<size_t>(N) * D);
+    std::vector<float>& normed = ctx.normed;
+    normed.resize(static_cast<size_t>(N) * D);
     rms_norm_to(features, normed.data(), N, D, a.cond_norm.f32(), c.eps_rms);
     ctx.context.resize(static_cast<size_t>(N) * A);
     linear(normed.data(), N, a.cond_proj, nullptr, ctx.context.data(), pool);

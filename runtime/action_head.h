@@ -29,6 +29,7 @@ struct ActionContext {
     int n_tokens = 0;
     std::vector<float> context;                 // cond_linear(RmsNorm(features)) [N, A]
     std::vector<std::vector<float>> keys, vals; // per block: RmsNorm_k(k_proj(context)) and v_proj(context) [N, A]
+    std::vector<float> normed;                  // scratch: RmsNorm(features)
 };
 
 void action_context(const Model& m, const float* features, int N, ActionContext& ctx, ThreadPool* pool);

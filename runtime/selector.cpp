@@ -18,17 +18,21 @@ void rms_rows_double(const double* x, int n, int D, const float* w, double* y) {
 }
 
 // One branch: z[i] = argmax_j ( rms(softmax(Hv~ G~^T / sqrt D) G~) . Hv~_j ) / sqrt D, lowest j on ties.
+// g: guide rows as double [Ng, D]; rows: per-worker scratch of (Ng + 2 D) doubles.
 void branch_votes(const std::vector<double>& hv, int Nv, int D, const float* guide, int Ng, const float* query_norm,
-                  std::vector<int>& z, ThreadPool* pool) {
+                  std::vector<int>& z, std::vector<double>& g, std::vector<double>& rows_scratch, ThreadPool* pool) {
     z.assign(Nv, 0);
-    if (Ng == 0) {  // no guidance tokens: every row's query is zero -> all scores equal -> column 0
-        return;
-    }
-    std::vector<double> g(static_cast<size_t>(Ng) * D);
+    if (Ng == 0) return;  // no guidance tokens: every query is zero, all scores tie -> column 0
+    g.resize(static_cast<size_t>(Ng) * D);
     for (size_t i = 0; i < g.size(); ++i) g[i] = guide[i];
     const double inv_sqrt_d = 1.0 / std::sqrt(static_cast<double>(D));
-    auto rows = [&](int64_t begin, int64_t end, int) {
-        std::vector<double> a(Ng), q(D), qn(D);
+    const int n_workers = pool ? pool->size() : 1;
+    const size_t per_worker = static_cast<size_t>(Ng) + 2 * static_cast<size_t>(D);
+    rows_scratch.resize(per_worker * n_workers);
+    auto rows = [&](int64_t begin, int64_t end, int worker) {
+        double* a = &rows_scratch[per_worker * worker];
+        double* q = a + Ng;
+        double* qn = q + D;
         for (int64_t i = begin; i < end; ++i) {
             const double* hi = &hv[static_cast<size_t>(i) * D];
             double mx = -INFINITY;
@@ -50,7 +54,7 @@ void branch_votes(const std::vector<double>& hv, int Nv, int D, const float* gui
                 const double* gk = &g[static_cast<size_t>(k) * D];
                 for (int d = 0; d < D; ++d) q[d] += p * gk[d];
             }
-            rms_rows_double(q.data(), 1, D, query_norm, qn.data());
+            rms_rows_double(q, 1, D, query_norm, qn);
             int best = 0;
             double best_score = -INFINITY;
             for (int j = 0; j < Nv; ++j) {
@@ -90,16 +94,22 @@ void selector_select(const Model& m, const float* Hv, int Nv, const float* Hl, i
                      int n_prop, SelectorResult& out, ThreadPool* pool) {
     const int D = m.config().text_d;
     const SelectorWeights& s = m.selector;
-    std::vector<double> hv(static_cast<size_t>(Nv) * D), hv_raw(hv.size());
-    for (size_t i = 0; i < hv.size(); ++i) hv_raw[i] = Hv[i];
-    rms_rows_double(hv_raw.data(), Nv, D, weight_or_null(s.visual_norm), hv.data());
+    std::vector<double>& hv = out.hv;
+    hv.resize(static_cast<size_t>(Nv) * D);
+    for (size_t i = 0; i < hv.size(); ++i) hv[i] = Hv[i];
+    rms_rows_double(hv.data(), Nv, D, weight_or_null(s.visual_norm), hv.data());  // row-wise, in place is safe
 
-    std::vector<float> lang_guide(static_cast<size_t>(L) * D);
-    selector_guide_rows(Hl, L, D, weight_or_null(s.lang_guide_norm), kSelectorEps, lang_guide.data());
-    branch_votes(hv, Nv, D, lang_guide.data(), L, weight_or_null(s.lang_query_norm), out.lang_argmax, pool);
-    branch_votes(hv, Nv, D, prop_guide, n_prop, weight_or_null(s.prop_query_norm), out.prop_argmax, pool);
+    out.lang_guide.resize(static_cast<size_t>(L) * D);
+    selector_guide_rows(Hl, L, D, weight_or_null(s.lang_guide_norm), kSelectorEps, out.lang_guide.data());
+    branch_votes(hv, Nv, D, out.lang_guide.data(), L, weight_or_null(s.lang_query_norm), out.lang_argmax, out.guide,
+                 out.rows, pool);
+    branch_votes(hv, Nv, D, prop_guide, n_prop, weight_or_null(s.prop_query_norm), out.prop_argmax, out.guide,
+                 out.rows, pool);
 
-    std::vector<char> ml(Nv, 0), mp(Nv, 0);
+    std::vector<char>& ml = out.voted_lang;
+    std::vector<char>& mp = out.voted_prop;
+    ml.assign(Nv, 0);
+    mp.assign(Nv, 0);
     for (int i = 0; i < Nv; ++i) {
         ml[out.lang_argmax[i]] = 1;
         mp[out.prop_argmax[i]] = 1;
@@ -118,7 +128,8 @@ void selector_select(const Model& m, const float* Hv, int Nv, const float* Hl, i
     }
 
     // Global context token over ALL pre-selection visual tokens (spec 9.5).
-    std::vector<float> mean(D);
+    std::vector<float>& mean = out.mean;
+    mean.resize(D);
     for (int d = 0; d < D; ++d) {
         double acc = 0.0;
         for (int j = 0; j < Nv; ++j) acc += Hv[static_cast<size_t>(j) * D + d];

@@ -16,6 +16,11 @@ struct SelectorResult {
     std::vector<int> kept_lang, kept_prop, kept; // ascending indices into the N_v visual tokens; kept = union
     int lang_only = 0, prop_only = 0, both = 0;
     std::vector<float> ctx;                      // global context token [D]
+
+    // scratch, reused across calls
+    std::vector<double> hv, guide, rows;
+    std::vector<float> lang_guide, mean;
+    std::vector<char> voted_lang, voted_prop;
 };
 
 // rms(G) * w row-wise, computed in double and rounded to f32: the guide rows of a branch. The converter's

@@ -165,9 +165,8 @@ TEST(Safetensors, MalformedFilesAreErrorsNamingFileAndTensor) {
         tp_test::write_file(p, good.substr(0, cut));
         EXPECT_THROW(tp::open_safetensors(p), tp::Error) << "cut at " << cut;
     }
-    // open_checkpoint dispatches on the first bytes.
-    tp_test::write_file(p, std::string("\x80\x02}q\x00.", 6));
-    expect_error([&] { tp::open_checkpoint(p); }, {p, "legacy"});
+    // open_checkpoint dispatches on the first bytes: a pre-1.6 torch.save file gets a clear message.
+    expect_error([&] { tp::open_checkpoint(fixture("legacy.pt")); }, {"legacy.pt", "legacy"});
 }
 
 TEST(Dtypes, NamesSizesAndHalfConversions) {

@@ -218,6 +218,7 @@ def main():
     torch.save(lightning_checkpoint(), path("lightning.ckpt"))
     torch.save({"state_dict": {"w": torch.ones(1)}, "payload": Evil()}, path("forbidden.pt"))
     torch.save(lenient_checkpoint(), path("unknown_globals.ckpt"))
+    torch.save({"w": torch.ones(2)}, path("legacy.pt"), _use_new_zipfile_serialization=False)
     # The same archive as plain.pt, re-zipped with deflate.
     with zipfile.ZipFile(path("plain.pt")) as src, zipfile.ZipFile(path("deflated.pt"), "w", zipfile.ZIP_DEFLATED) as dst:
         for info in src.infolist():
