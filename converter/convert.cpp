@@ -192,6 +192,9 @@ public:
     void update(size_t i, size_t n) {
         if (!on_ || n == 0) return;
         const int width = 30;
+        const int percent = static_cast<int>(100.0 * static_cast<double>(i) / n);
+        if (percent == last_ && i != n) return;  // redraw only when the figure changes
+        last_ = percent;
         int filled = static_cast<int>(static_cast<double>(i) / n * width);
         std::fprintf(stderr, "\r%-10s [%.*s%*s] %zu/%zu", label_, filled, "##############################",
                      width - filled, "", i, n);
@@ -202,6 +205,7 @@ public:
 private:
     bool on_;
     const char* label_;
+    int last_ = -1;
 };
 
 double peak_rss_mib() {
@@ -236,6 +240,12 @@ ConvertReport convert_checkpoint(const ConvertOptions& opt, std::FILE* log) {
     if (opt.input.empty()) fail("convert: no input checkpoint");
     if (opt.output.empty()) fail("convert: no --out file");
     const std::string& file = opt.input;
+    {  // fail before the (long) conversion when the output cannot be written
+        std::filesystem::path parent = std::filesystem::path(opt.output).parent_path();
+        if (parent.empty()) parent = ".";
+        if (!std::filesystem::is_directory(parent) || ::access(parent.c_str(), W_OK) != 0)
+            fail("--out ", opt.output, ": folder ", parent.string(), " does not exist or is not writable");
+    }
 
     // ---- 1. the checkpoint ----
     std::unique_ptr<Checkpoint> ck = open_checkpoint(file);
@@ -489,9 +499,8 @@ ConvertReport convert_checkpoint(const ConvertOptions& opt, std::FILE* log) {
                     if (!failed.exchange(true)) error = e.what();
                     return;
                 }
-                size_t d = done.fetch_add(1) + 1;
                 std::lock_guard<std::mutex> lk(mu);
-                bar.update(d, plans.size());
+                bar.update(done.fetch_add(1) + 1, plans.size());
             }
         };
         unsigned nt = std::max(1u, std::min(4u, std::thread::hardware_concurrency()));

@@ -8,6 +8,7 @@
 #include <cstdlib>
 #include <cstring>
 #include <new>
+#include <vector>
 
 #include "formats/error.h"
 #include "kernels/kernels.h"
@@ -44,12 +45,43 @@ inline v4 splat4(float a) { return v4{a, a, a, a}; }
 
 inline int64_t imin(int64_t a, int64_t b) { return a < b ? a : b; }
 
+// All 65536 halves widened once (exact, from the reference conversion): CPUs without F16C convert by lookup.
+const float* f16_table() {
+    static const std::vector<float> table = [] {
+        std::vector<float> t(65536);
+        for (uint32_t h = 0; h < 65536; ++h) t[h] = fp16_to_fp32(uint16_t(h));
+        return t;
+    }();
+    return table.data();
+}
+
 void g_dequant_segment(GGMLType t, const uint8_t* row, int64_t k0, int64_t len, float* dst) {
-    if (t == GGMLType::F32) {
-        std::memcpy(dst, reinterpret_cast<const float*>(row) + k0, size_t(len) * sizeof(float));
-        return;
+    switch (t) {
+        case GGMLType::F32:
+            std::memcpy(dst, reinterpret_cast<const float*>(row) + k0, size_t(len) * sizeof(float));
+            return;
+        case GGMLType::F16: {
+            const float* tab = f16_table();
+            const uint8_t* s = row + 2 * size_t(k0);
+            for (int64_t i = 0; i < len; ++i) {
+                uint16_t h;
+                std::memcpy(&h, s + 2 * i, 2);
+                dst[i] = tab[h];
+            }
+            return;
+        }
+        case GGMLType::BF16: {
+            const uint8_t* s = row + 2 * size_t(k0);
+            for (int64_t i = 0; i < len; ++i) {
+                uint16_t h;
+                std::memcpy(&h, s + 2 * i, 2);
+                const uint32_t u = uint32_t(h) << 16;
+                std::memcpy(dst + i, &u, 4);
+            }
+            return;
+        }
+        default: dequantize_row_ref(t, row + ggml_row_size(t, k0), dst, len); return;
     }
-    dequantize_row_ref(t, row + ggml_row_size(t, k0), dst, len);
 }
 
 void g_pack_b(const MatmulProblem& p, int64_t nb0, int64_t nb1, int64_t k0, int kc, float* bp, float* tmp) {
@@ -205,7 +237,7 @@ using kern::MatmulProblem;
 // wins for few rows, and up to ~32 rows when K is long enough to amortise its horizontal sums.
 bool use_gemv(int64_t M, int64_t K) { return M <= 16 || (M <= 32 && K >= 1024); }
 // Below this many multiply-adds per thread, extra threads cost more than they save.
-constexpr double kMinMacsPerThread = 1 << 18;
+constexpr double kMinMacsPerThread = 1 << 19;
 
 const IsaKernels& kernels_for(Isa isa) {
     switch (isa) {

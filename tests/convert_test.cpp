@@ -692,6 +692,12 @@ TEST(Convert, FileFormatErrors) {
         tp_test::write_file(d + "/in.safetensors.config.json", side);
         expect_failure(d, d + "/in.safetensors", {"in.safetensors", "dit.0.mlp.proj.weight"}, "", "nan");
     }
+    {  // an output folder that does not exist: refused before any work
+        auto r = tp_test::run(tp_test::cli() + " convert " + inputs().st + " --out /nonexistent-folder/x.gguf --tokenizer " +
+                              tokenizer());
+        EXPECT_EQ(r.exit_code, 1);
+        EXPECT_NE(r.err.find("/nonexistent-folder"), std::string::npos) << r.err;
+    }
     {  // --ema on a file without EMA weights
         std::string d = tp_test::temp_dir("err_noema");
         fs::create_symlink(inputs().st, d + "/in.safetensors");

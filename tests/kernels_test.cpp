@@ -250,9 +250,10 @@ TEST(Matmul, BitwiseIdenticalForAnyThreadCount) {
     struct Shape {
         int64_t M, N, K;
     };
-    // Big enough that 2 and 3 threads really split the work (N split, M split and both).
-    const std::vector<Shape> shapes = {{10, 300, 512}, {3, 1000, 256}, {100, 200, 320}, {197, 70, 288},
-                                       {400, 32, 256}, {61, 96, 544},  {16, 517, 96},  {27, 100, 1024}};
+    // Each over 3 x 2^19 multiply-adds, so that 2 and 3 threads really split the work (matmul runs small problems
+    // on fewer threads); GEMV and GEMM paths, N split, M split and both.
+    const std::vector<Shape> shapes = {{10, 300, 768}, {3, 1000, 768}, {100, 200, 320}, {197, 70, 288},
+                                       {400, 32, 256}, {61, 96, 544},  {16, 517, 256}, {27, 100, 1024}};
     tp::ThreadPool p1(1), p2(2), p3(3);
     for (Isa isa : supported_isas()) {
         tp::set_active_isa(isa);
