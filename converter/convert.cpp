@@ -248,7 +248,10 @@ ConvertReport convert_checkpoint(const ConvertOptions& opt, std::FILE* log) {
     }
 
     // ---- 1. the checkpoint ----
-    std::unique_ptr<Checkpoint> ck = open_checkpoint(file);
+    OpenOptions open_opt;
+    open_opt.allow_unknown_pickle_globals = opt.allow_unknown_pickle_globals;
+    std::unique_ptr<Checkpoint> ck = open_checkpoint(file, open_opt);
+    for (const std::string& w : ck->warnings) warn(file + ": " + w);
     std::vector<SourceTensor> ema_named;  // EMA weights under their state-dict names
     const std::vector<SourceTensor>* tensors = &ck->tensors;
     if (opt.ema) {

@@ -35,6 +35,9 @@ struct ConvertOptions {
     std::string map_path;        // --map
     bool ema = false;            // use the EMA weights
     bool allow_unknown = false;  // unknown source keys: warn and drop instead of failing
+    // PyTorch pickles naming a global outside the allow-list: keep them inert and drop what they build (with a
+    // warning) instead of failing. Nothing from the checkpoint is ever called either way.
+    bool allow_unknown_pickle_globals = false;
     bool quiet = false;          // no output but errors
     bool verbose = false;        // one line per converted tensor
     bool progress = false;       // progress bar on stderr (the CLI sets it when stderr is a terminal)

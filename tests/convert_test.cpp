@@ -619,6 +619,22 @@ TEST(Convert, UnknownTensorIsAnErrorUnlessAllowed) {
     EXPECT_NE(std::find(d.begin(), d.end(), "mystery.head.weight"), d.end());
 }
 
+TEST(Convert, UnknownPickleGlobalsAreAnErrorUnlessAllowed) {
+    NEED_TOKENIZER();
+    std::string dir = tp_test::temp_dir("convert_pickle_globals");
+    const std::string ck = tp_test::source_dir() + "/tests/data/torch/unknown_globals.ckpt";  // OmegaConf etc.
+    auto strict = convert(ck, dir + "/x.gguf", "");
+    EXPECT_EQ(strict.exit_code, 1);
+    EXPECT_NE(strict.err.find("forbidden global 'omegaconf.dictconfig.DictConfig'"), std::string::npos) << strict.err;
+    auto lenient = convert(ck, dir + "/x.gguf", "--allow-unknown-pickle-globals");
+    // the pickle now loads (globals inert, their values dropped with warnings); the toy file is no model, so the
+    // conversion still fails later, on its configuration, and leaves no file
+    EXPECT_EQ(lenient.exit_code, 1);
+    EXPECT_EQ(lenient.err.find("forbidden global"), std::string::npos) << lenient.err;
+    EXPECT_NE((lenient.out + lenient.err).find("not on the allow-list: not called"), std::string::npos);
+    EXPECT_FALSE(tp_test::file_exists(dir + "/x.gguf"));
+}
+
 TEST(Convert, FileFormatErrors) {
     NEED_TOKENIZER();
     std::string st = tp_test::read_file(inputs().st);

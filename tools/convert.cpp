@@ -36,6 +36,9 @@ int run_convert(int argc, char** argv) {
     app.add_flag("--ema", opt.ema, "use callbacks.EMA.ema_weights instead of the state dict (Lightning .ckpt)");
     app.add_flag("--allow-unknown", opt.allow_unknown,
                  "drop (with a warning) source tensors the name table does not know, instead of failing");
+    app.add_flag("--allow-unknown-pickle-globals", opt.allow_unknown_pickle_globals,
+                 "Lightning checkpoints whose hyper_parameters hold e.g. OmegaConf objects: drop those values (with "
+                 "a warning) instead of failing; nothing from the checkpoint is ever executed");
     app.add_flag("--verbose,-v", opt.verbose, "one line per converted tensor with its quantization error");
     app.add_flag("--quiet,-q", opt.quiet, "print nothing but errors");
     tp_cli::parse_or_exit(app, argc, argv);
