@@ -70,65 +70,63 @@ void dwconv_residual(float* x, int H, int W, int C, const DavitSubBlock&, const 
 void window_attention_residual(float* x, int H, int W, int C, int heads, int ws, const DavitSubBlock& b,
                                DavitScratch& s, ThreadPool* pool, double eps) {
     const int Hp = (H + ws - 1) / ws * ws, Wp = (W + ws - 1) / ws * ws;
-    const int nwy = Hp / ws, nwx = Wp / ws, nw = nwy * nwx, N = ws * ws, hd = C / heads;
-    // Normalised tokens gathered window by window (padded positions stay zero).
-    s.win.assign(static_cast<size_t>(nw) * N * C, 0.0f);
-    s.t0.resize(static_cast<size_t>(H) * W * C);
-    layer_norm_to(x, s.t0.data(), static_cast<int64_t>(H) * W, C, b.attn_norm_w.f32(), b.attn_norm_b.f32(), eps);
-    for (int h = 0; h < H; ++h)
-        for (int w = 0; w < W; ++w) {
-            const int wi = (h / ws) * nwx + (w / ws), ti = (h % ws) * ws + (w % ws);
-            std::memcpy(&s.win[(static_cast<size_t>(wi) * N + ti) * C], &s.t0[(static_cast<size_t>(h) * W + w) * C],
-                        sizeof(float) * C);
-        }
-    s.qkv.resize(static_cast<size_t>(nw) * N * 3 * C);
-    linear(s.win.data(), static_cast<int64_t>(nw) * N, b.attn_qkv_w, &b.attn_qkv_b, s.qkv.data(), pool);
+    const int nwx = Wp / ws, nw = (Hp / ws) * nwx, N = ws * ws, hd = C / heads;
+    const int64_t n_tok = static_cast<int64_t>(H) * W;
+    // qkv of the real tokens only. A padded token is exactly zero after the norm, so its qkv row is the bias: the
+    // padding is never materialised (at 224 px it would be 3x the real tokens in stage 2).
+    s.t0.resize(static_cast<size_t>(n_tok) * C);
+    layer_norm_to(x, s.t0.data(), n_tok, C, b.attn_norm_w.f32(), b.attn_norm_b.f32(), eps);
+    s.qkv.resize(static_cast<size_t>(n_tok) * 3 * C);
+    linear(s.t0.data(), n_tok, b.attn_qkv_w, &b.attn_qkv_b, s.qkv.data(), pool);
+    const float* pad_row = b.attn_qkv_b.f32();
     const float scale = 1.0f / std::sqrt(static_cast<float>(hd));
-    // Attention output goes straight back to the (cropped) token grid, in s.t0.
     const int n_tasks = nw * heads;
     const int n_workers = pool ? pool->size() : 1;
-    // Per task (window, head): S = Q K^T and O = P V through the matmul kernel (no pool inside: the tasks
-    // themselves are spread over the workers). Per-worker scratch: scores N x N, q / k N x hd, v^T hd x N.
-    const size_t per_worker = static_cast<size_t>(N) * N + 3 * static_cast<size_t>(N) * hd;
+    // Per task (window, head): S = Q K^T over all N window positions as keys (padding included, unmasked, as
+    // Florence does), queries only for real tokens; O = P V. The matmul kernel runs without the pool: the tasks
+    // are spread over the workers. Per worker: scores N x N, q / k / out N x hd, v^T hd x N, token indices.
+    const size_t per_worker = static_cast<size_t>(N) * N + 4 * static_cast<size_t>(N) * hd + N;
     s.attn.resize(static_cast<size_t>(n_workers) * per_worker);
     auto task = [&](int64_t begin, int64_t end, int worker) {
         float* scores = &s.attn[static_cast<size_t>(worker) * per_worker];
         float* qbuf = scores + static_cast<size_t>(N) * N;
         float* kbuf = qbuf + static_cast<size_t>(N) * hd;
         float* vt = kbuf + static_cast<size_t>(N) * hd;
+        float* obuf = vt + static_cast<size_t>(N) * hd;
+        int* real = reinterpret_cast<int*>(obuf + static_cast<size_t>(N) * hd);
         for (int64_t t = begin; t < end; ++t) {
             const int wi = static_cast<int>(t / heads), hh = static_cast<int>(t % heads);
-            const float* base = &s.qkv[static_cast<size_t>(wi) * N * 3 * C];
-            for (int i = 0; i < N; ++i) {
-                const float* row = base + static_cast<size_t>(i) * 3 * C + hh * hd;
+            const int y0 = (wi / nwx) * ws, x0 = (wi % nwx) * ws;
+            int n_real = 0;
+            for (int i = 0; i < N; ++i) {  // window positions in row-major order
+                const int h = y0 + i / ws, w = x0 + i % ws;
+                const bool inside = h < H && w < W;
+                const float* row = inside ? &s.qkv[(static_cast<size_t>(h) * W + w) * 3 * C] : pad_row;
                 for (int d = 0; d < hd; ++d) {
-                    qbuf[i * hd + d] = row[d] * scale;
-                    kbuf[i * hd + d] = row[C + d];
-                    vt[static_cast<size_t>(d) * N + i] = row[2 * C + d];
+                    kbuf[i * hd + d] = row[C + hh * hd + d];
+                    vt[static_cast<size_t>(d) * N + i] = row[2 * C + hh * hd + d];
+                }
+                if (inside) {
+                    for (int d = 0; d < hd; ++d) qbuf[n_real * hd + d] = row[hh * hd + d] * scale;
+                    real[n_real++] = h * W + w;
                 }
             }
-            matmul(qbuf, N, hd, WeightRef{GGMLType::F32, kbuf, N, hd}, nullptr, scores, N, nullptr);
-            for (int i = 0; i < N; ++i) softmax_row(scores + static_cast<size_t>(i) * N, N);
-            // Output rows of this window/head go into win (its normalised tokens were consumed by qkv) at
-            // [wi, i, hh*hd + d].
-            matmul(scores, N, N, WeightRef{GGMLType::F32, vt, hd, N}, nullptr,
-                   &s.win[static_cast<size_t>(wi) * N * C + hh * hd], C, nullptr);
+            matmul(qbuf, n_real, hd, WeightRef{GGMLType::F32, kbuf, N, hd}, nullptr, scores, N, nullptr);
+            for (int i = 0; i < n_real; ++i) softmax_row(scores + static_cast<size_t>(i) * N, N);
+            matmul(scores, n_real, N, WeightRef{GGMLType::F32, vt, hd, N}, nullptr, obuf, hd, nullptr);
+            // s.t0 (the normalised tokens) was consumed by qkv: reuse it for the head outputs, in grid order.
+            for (int r = 0; r < n_real; ++r)
+                std::memcpy(&s.t0[static_cast<size_t>(real[r]) * C + hh * hd], obuf + static_cast<size_t>(r) * hd,
+                            sizeof(float) * hd);
         }
     };
     if (pool)
         pool->parallel_for(n_tasks, task);
     else
         task(0, n_tasks, 0);
-    // Reverse windows and crop the padding, then project.
-    for (int h = 0; h < H; ++h)
-        for (int w = 0; w < W; ++w) {
-            const int wi = (h / ws) * nwx + (w / ws), ti = (h % ws) * ws + (w % ws);
-            std::memcpy(&s.t0[(static_cast<size_t>(h) * W + w) * C], &s.win[(static_cast<size_t>(wi) * N + ti) * C],
-                        sizeof(float) * C);
-        }
-    s.t1.resize(static_cast<size_t>(H) * W * C);
-    linear(s.t0.data(), static_cast<int64_t>(H) * W, b.attn_out_w, &b.attn_out_b, s.t1.data(), pool);
-    add_inplace(x, s.t1.data(), static_cast<int64_t>(H) * W * C);
+    s.t1.resize(static_cast<size_t>(n_tok) * C);
+    linear(s.t0.data(), n_tok, b.attn_out_w, &b.attn_out_b, s.t1.data(), pool);
+    add_inplace(x, s.t1.data(), n_tok * C);
 }
 
 // x += ChannelAttention(LN(x)): per group, a (C/G x C/G) attention over channels, q scaled by N^-0.5 (spec 1.2).
