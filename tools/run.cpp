@@ -104,7 +104,7 @@ int run_main(int argc, char** argv) {
                  "thinkproprio run");
     std::string model_path, static_path, gripper_path, instruction, proprio_text, noise_path, dump_dir;
     uint64_t seed = 0;
-    int threads = 1, image_size = 0, steps = 0;
+    int threads = 1, image_size = 0, steps = 0, repeat = 1;
     bool json = false;
     app.add_option("model", model_path, "model.gguf (from thinkproprio convert)")->required()->check(CLI::ExistingFile);
     app.add_option("--static", static_path, "static camera image (PNG / JPEG)")->required()->check(CLI::ExistingFile);
@@ -119,6 +119,8 @@ int run_main(int argc, char** argv) {
     app.add_option("--image-size", image_size, "bring images to this size (default: the model's image_size)")
         ->check(CLI::Range(16, 4096));
     app.add_option("--steps", steps, "Euler steps (default: the model's num_sampling_steps)")->check(CLI::Range(1, 1000));
+    app.add_option("--repeat", repeat, "run the step N times on the same state (the first run pays for page faults "
+                   "on the mapped weights); timings are those of the last run")->check(CLI::Range(1, 10000));
     app.add_flag("--json", json, "print one JSON object");
     app.add_option("--dump", dump_dir, "write .npy files of the intermediates into this folder");
     tp_cli::parse_or_exit(app, static_cast<int>(cargs.size()), cargs.data());
@@ -158,7 +160,12 @@ int run_main(int argc, char** argv) {
     opt.keep_intermediates = !dump_dir.empty();
     tp::PolicyState state(*model, threads);
     tp::PolicyResult r;
-    tp::policy_predict(*model, state, obs, opt, r);
+    double first_ms = 0, sum_ms = 0;
+    for (int i = 0; i < repeat; ++i) {
+        tp::policy_predict(*model, state, obs, opt, r);
+        if (i == 0) first_ms = r.timings.total;
+        sum_ms += r.timings.total;
+    }
     if (!dump_dir.empty()) dump_intermediates(dump_dir, r, c);
 
     const int T = c.act_window, A = c.action_dim;
@@ -197,6 +204,9 @@ int run_main(int argc, char** argv) {
                 "total %.1f\n",
                 threads, threads == 1 ? "" : "s", r.timings.preprocess, r.timings.vision, r.timings.selector,
                 r.timings.encoder, r.timings.action, r.timings.total);
+    if (repeat > 1)
+        std::printf("repeat %d: first step %.1f ms, mean of the other %d steps %.1f ms\n", repeat, first_ms, repeat - 1,
+                    (sum_ms - first_ms) / (repeat - 1));
     return 0;
 }
 
