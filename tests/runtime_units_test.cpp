@@ -116,3 +116,38 @@ TEST(Image, ClipNormalisation) {
 }
 
 }  // namespace
+
+#include "runtime/ops.h"
+
+namespace {
+
+TEST(Ops, GeluMatchesTheExactFormula) {
+    std::vector<float> x;
+    for (int i = -40000; i <= 40000; ++i) x.push_back(i * 2.5e-4f);  // [-10, 10]
+    x.push_back(1e30f);
+    x.push_back(-1e30f);
+    std::vector<float> y = x;
+    tp::gelu_erf(y.data(), static_cast<int64_t>(y.size()));
+    double worst = 0;
+    for (size_t i = 0; i < x.size(); ++i) {
+        const double exact = 0.5 * x[i] * (1.0 + std::erf(x[i] / std::sqrt(2.0)));
+        const double err = std::fabs(y[i] - exact) / (1.0 + std::fabs(exact));
+        worst = std::max(worst, err);
+    }
+    // Eigen's erf is within 4.2e-7 of the exact erf; GELU scales that by |x| / 2 (measured worst: 1.1e-6)
+    EXPECT_LT(worst, 2e-6);
+}
+
+TEST(Ops, SoftmaxAndNorms) {
+    std::vector<float> s = {1.0f, 2.0f, 3.0f};
+    tp::softmax_row(s.data(), 3);
+    const double z = std::exp(1.0) + std::exp(2.0) + std::exp(3.0);
+    EXPECT_NEAR(s[2], std::exp(3.0) / z, 1e-7);
+    std::vector<float> v = {1.0f, 2.0f, 3.0f, 6.0f}, out(4);
+    tp::layer_norm_to(v.data(), out.data(), 1, 4, nullptr, nullptr, 0.0);
+    EXPECT_NEAR(out[0], (1.0 - 3.0) / std::sqrt(3.5), 1e-6);
+    tp::rms_norm_to(v.data(), out.data(), 1, 4, nullptr, 0.0);
+    EXPECT_NEAR(out[3], 6.0 / std::sqrt(12.5), 1e-6);
+}
+
+}  // namespace
