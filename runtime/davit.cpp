@@ -139,36 +139,27 @@ void channel_attention_residual(float* x, int n_tok, int C, int groups, const Da
     linear(s.t0.data(), n_tok, b.attn_qkv_w, &b.attn_qkv_b, s.qkv.data(), pool);
     const float scale = 1.0f / std::sqrt(static_cast<float>(n_tok));
     const int n_workers = pool ? pool->size() : 1;
-    s.attn.resize(static_cast<size_t>(n_workers) * cg * cg);
+    // Per group, through the matmul kernel: A = (q^T scale) (k^T)^T [cg x cg], softmax over rows, out = v A^T.
+    // Per worker: q^T and k^T (cg x N each) and A.
+    const size_t per_worker = 2 * static_cast<size_t>(cg) * n_tok + static_cast<size_t>(cg) * cg;
+    s.attn.resize(static_cast<size_t>(n_workers) * per_worker);
     auto task = [&](int64_t begin, int64_t end, int worker) {
-        float* A = &s.attn[static_cast<size_t>(worker) * cg * cg];
+        float* qt = &s.attn[static_cast<size_t>(worker) * per_worker];
+        float* kt = qt + static_cast<size_t>(cg) * n_tok;
+        float* A = kt + static_cast<size_t>(cg) * n_tok;
         for (int64_t g = begin; g < end; ++g) {
-            const float* q = &s.qkv[g * cg];
-            const float* k = &s.qkv[C + g * cg];
-            const float* v = &s.qkv[2 * C + g * cg];
-            // A[a][c] = sum_n (q[n][a] * scale) k[n][c]
-            for (int a = 0; a < cg * cg; ++a) A[a] = 0.0f;
             for (int n = 0; n < n_tok; ++n) {
-                const float* qn = q + static_cast<size_t>(n) * 3 * C;
-                const float* kn = k + static_cast<size_t>(n) * 3 * C;
+                const float* row = &s.qkv[static_cast<size_t>(n) * 3 * C + g * cg];
                 for (int a = 0; a < cg; ++a) {
-                    const float qa = qn[a] * scale;
-                    float* Arow = A + a * cg;
-                    for (int c = 0; c < cg; ++c) Arow[c] += qa * kn[c];
+                    qt[static_cast<size_t>(a) * n_tok + n] = row[a] * scale;
+                    kt[static_cast<size_t>(a) * n_tok + n] = row[C + a];
                 }
             }
+            matmul(qt, cg, n_tok, WeightRef{GGMLType::F32, kt, cg, n_tok}, nullptr, A, cg, nullptr);
             for (int a = 0; a < cg; ++a) softmax_row(A + a * cg, cg);
-            // out[n][a] = sum_c A[a][c] v[n][c]
-            for (int n = 0; n < n_tok; ++n) {
-                const float* vn = v + static_cast<size_t>(n) * 3 * C;
-                float* o = &s.t0[static_cast<size_t>(n) * C + g * cg];
-                for (int a = 0; a < cg; ++a) {
-                    const float* Arow = A + a * cg;
-                    float acc = 0.0f;
-                    for (int c = 0; c < cg; ++c) acc += Arow[c] * vn[c];
-                    o[a] = acc;
-                }
-            }
+            // out[n][a] = sum_c v[n][c] A[a][c]: v read in place (row stride 3C), written into s.t0 (consumed)
+            matmul(&s.qkv[2 * C + g * cg], n_tok, 3 * C, WeightRef{GGMLType::F32, A, cg, cg}, nullptr,
+                   &s.t0[g * cg], C, nullptr);
         }
     };
     if (pool)
