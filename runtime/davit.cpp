@@ -8,32 +8,36 @@
 
 namespace tp {
 
-void conv2d_im2col(const float* x, bool x_is_chw, int H, int W, int Cin, const Tensor& weight, const Tensor& bias,
-                   int k, int stride, int pad, std::vector<float>& col, float* y, int& Ho, int& Wo, ThreadPool* pool) {
-    Ho = (H + 2 * pad - k) / stride + 1;
-    Wo = (W + 2 * pad - k) / stride + 1;
+void patch_embed(const float* x, int B, bool x_is_chw, int H, int W, int Cin, const Tensor& weight,
+                 const Tensor& bias, int k, int stride, int pad, std::vector<float>& col, float* y, ThreadPool* pool) {
+    const int Ho = (H + 2 * pad - k) / stride + 1, Wo = (W + 2 * pad - k) / stride + 1;
     const int K = Cin * k * k;
-    col.resize(static_cast<size_t>(Ho) * Wo * K);
-    // Column order (ci, ky, kx) matches the PyTorch weight layout [Cout, Cin, k, k] flattened.
-    for (int oy = 0; oy < Ho; ++oy) {
-        for (int ox = 0; ox < Wo; ++ox) {
-            float* c = &col[(static_cast<size_t>(oy) * Wo + ox) * K];
-            for (int ci = 0; ci < Cin; ++ci) {
-                for (int ky = 0; ky < k; ++ky) {
-                    const int iy = oy * stride - pad + ky;
-                    for (int kx = 0; kx < k; ++kx) {
-                        const int ix = ox * stride - pad + kx;
-                        float v = 0.0f;
-                        if (iy >= 0 && iy < H && ix >= 0 && ix < W)
-                            v = x_is_chw ? x[(static_cast<size_t>(ci) * H + iy) * W + ix]
-                                         : x[(static_cast<size_t>(iy) * W + ix) * Cin + ci];
-                        c[(ci * k + ky) * k + kx] = v;
+    const size_t in_size = static_cast<size_t>(Cin) * H * W;
+    col.resize(static_cast<size_t>(B) * Ho * Wo * K);
+    // Column order (ci, ky, kx) matches the PyTorch weight layout [Cout, Cin, k, k] flattened; one product for all
+    // B images.
+    for (int img = 0; img < B; ++img) {
+        const float* xi = x + img * in_size;
+        for (int oy = 0; oy < Ho; ++oy) {
+            for (int ox = 0; ox < Wo; ++ox) {
+                float* c = &col[((static_cast<size_t>(img) * Ho + oy) * Wo + ox) * K];
+                for (int ci = 0; ci < Cin; ++ci) {
+                    for (int ky = 0; ky < k; ++ky) {
+                        const int iy = oy * stride - pad + ky;
+                        for (int kx = 0; kx < k; ++kx) {
+                            const int ix = ox * stride - pad + kx;
+                            float v = 0.0f;
+                            if (iy >= 0 && iy < H && ix >= 0 && ix < W)
+                                v = x_is_chw ? xi[(static_cast<size_t>(ci) * H + iy) * W + ix]
+                                             : xi[(static_cast<size_t>(iy) * W + ix) * Cin + ci];
+                            c[(ci * k + ky) * k + kx] = v;
+                        }
                     }
                 }
             }
         }
     }
-    linear(col.data(), static_cast<int64_t>(Ho) * Wo, weight, &bias, y, pool);
+    linear(col.data(), static_cast<int64_t>(B) * Ho * Wo, weight, &bias, y, pool);
 }
 
 void depthwise_conv3x3(const float* x, int H, int W, int C, const float* w, const float* b, float* y) {
@@ -57,21 +61,22 @@ void depthwise_conv3x3(const float* x, int H, int W, int C, const float* w, cons
 
 namespace {
 
-// x += dwconv3x3(x)
-void dwconv_residual(float* x, int H, int W, int C, const DavitSubBlock&, const Tensor& w, const Tensor& b,
-                     std::vector<float>& tmp) {
+// x += dwconv3x3(x), for each of the B images
+void dwconv_residual(float* x, int B, int H, int W, int C, const Tensor& w, const Tensor& b, std::vector<float>& tmp) {
     const size_t n = static_cast<size_t>(H) * W * C;
     tmp.resize(n);
-    depthwise_conv3x3(x, H, W, C, w.f32(), b.f32(), tmp.data());
-    add_inplace(x, tmp.data(), static_cast<int64_t>(n));
+    for (int img = 0; img < B; ++img) {
+        depthwise_conv3x3(x + img * n, H, W, C, w.f32(), b.f32(), tmp.data());
+        add_inplace(x + img * n, tmp.data(), static_cast<int64_t>(n));
+    }
 }
 
 // x += WindowAttention(LN(x)): zero padding to multiples of the window AFTER the norm, no mask (spec 1.2).
-void window_attention_residual(float* x, int H, int W, int C, int heads, int ws, const DavitSubBlock& b,
+void window_attention_residual(float* x, int B, int H, int W, int C, int heads, int ws, const DavitSubBlock& b,
                                DavitScratch& s, ThreadPool* pool, double eps) {
     const int Hp = (H + ws - 1) / ws * ws, Wp = (W + ws - 1) / ws * ws;
     const int nwx = Wp / ws, nw = (Hp / ws) * nwx, N = ws * ws, hd = C / heads;
-    const int64_t n_tok = static_cast<int64_t>(H) * W;
+    const int64_t per_image = static_cast<int64_t>(H) * W, n_tok = per_image * B;
     // qkv of the real tokens only. A padded token is exactly zero after the norm, so its qkv row is the bias: the
     // padding is never materialised (at 224 px it would be 3x the real tokens in stage 2).
     s.t0.resize(static_cast<size_t>(n_tok) * C);
@@ -80,9 +85,9 @@ void window_attention_residual(float* x, int H, int W, int C, int heads, int ws,
     linear(s.t0.data(), n_tok, b.attn_qkv_w, &b.attn_qkv_b, s.qkv.data(), pool);
     const float* pad_row = b.attn_qkv_b.f32();
     const float scale = 1.0f / std::sqrt(static_cast<float>(hd));
-    const int n_tasks = nw * heads;
+    const int n_tasks = B * nw * heads;
     const int n_workers = pool ? pool->size() : 1;
-    // Per task (window, head): S = Q K^T over all N window positions as keys (padding included, unmasked, as
+    // Per task (image, window, head): S = Q K^T over all N window positions as keys (padding included, unmasked, as
     // Florence does), queries only for real tokens; O = P V. The matmul kernel runs without the pool: the tasks
     // are spread over the workers. Per worker: scores N x N, q / k / out N x hd, v^T hd x N, token indices.
     const size_t per_worker = static_cast<size_t>(N) * N + 4 * static_cast<size_t>(N) * hd + N;
@@ -95,20 +100,22 @@ void window_attention_residual(float* x, int H, int W, int C, int heads, int ws,
         float* obuf = vt + static_cast<size_t>(N) * hd;
         int* real = reinterpret_cast<int*>(obuf + static_cast<size_t>(N) * hd);
         for (int64_t t = begin; t < end; ++t) {
-            const int wi = static_cast<int>(t / heads), hh = static_cast<int>(t % heads);
+            const int img = static_cast<int>(t / (static_cast<int64_t>(nw) * heads));
+            const int wi = static_cast<int>((t / heads) % nw), hh = static_cast<int>(t % heads);
             const int y0 = (wi / nwx) * ws, x0 = (wi % nwx) * ws;
+            const int64_t first = img * per_image;  // the image's first token row
             int n_real = 0;
             for (int i = 0; i < N; ++i) {  // window positions in row-major order
                 const int h = y0 + i / ws, w = x0 + i % ws;
                 const bool inside = h < H && w < W;
-                const float* row = inside ? &s.qkv[(static_cast<size_t>(h) * W + w) * 3 * C] : pad_row;
+                const float* row = inside ? &s.qkv[(first + static_cast<size_t>(h) * W + w) * 3 * C] : pad_row;
                 for (int d = 0; d < hd; ++d) {
                     kbuf[i * hd + d] = row[C + hh * hd + d];
                     vt[static_cast<size_t>(d) * N + i] = row[2 * C + hh * hd + d];
                 }
                 if (inside) {
                     for (int d = 0; d < hd; ++d) qbuf[n_real * hd + d] = row[hh * hd + d] * scale;
-                    real[n_real++] = h * W + w;
+                    real[n_real++] = static_cast<int>(first + h * W + w);
                 }
             }
             matmul(qbuf, n_real, hd, WeightRef{GGMLType::F32, kbuf, N, hd}, nullptr, scores, N, nullptr);
@@ -130,13 +137,14 @@ void window_attention_residual(float* x, int H, int W, int C, int heads, int ws,
 }
 
 // x += ChannelAttention(LN(x)): per group, a (C/G x C/G) attention over channels, q scaled by N^-0.5 (spec 1.2).
-void channel_attention_residual(float* x, int n_tok, int C, int groups, const DavitSubBlock& b, DavitScratch& s,
-                                ThreadPool* pool, double eps) {
+void channel_attention_residual(float* x, int B, int n_tok, int C, int groups, const DavitSubBlock& b,
+                                DavitScratch& s, ThreadPool* pool, double eps) {
     const int cg = C / groups;
-    s.t0.resize(static_cast<size_t>(n_tok) * C);
-    layer_norm_to(x, s.t0.data(), n_tok, C, b.attn_norm_w.f32(), b.attn_norm_b.f32(), eps);
-    s.qkv.resize(static_cast<size_t>(n_tok) * 3 * C);
-    linear(s.t0.data(), n_tok, b.attn_qkv_w, &b.attn_qkv_b, s.qkv.data(), pool);
+    const int64_t rows = static_cast<int64_t>(B) * n_tok;
+    s.t0.resize(static_cast<size_t>(rows) * C);
+    layer_norm_to(x, s.t0.data(), rows, C, b.attn_norm_w.f32(), b.attn_norm_b.f32(), eps);
+    s.qkv.resize(static_cast<size_t>(rows) * 3 * C);
+    linear(s.t0.data(), rows, b.attn_qkv_w, &b.attn_qkv_b, s.qkv.data(), pool);
     const float scale = 1.0f / std::sqrt(static_cast<float>(n_tok));
     const int n_workers = pool ? pool->size() : 1;
     // Per group, through the matmul kernel: A = (q^T scale) (k^T)^T [cg x cg], softmax over rows, out = v A^T.
@@ -147,9 +155,12 @@ void channel_attention_residual(float* x, int n_tok, int C, int groups, const Da
         float* qt = &s.attn[static_cast<size_t>(worker) * per_worker];
         float* kt = qt + static_cast<size_t>(cg) * n_tok;
         float* A = kt + static_cast<size_t>(cg) * n_tok;
-        for (int64_t g = begin; g < end; ++g) {
+        for (int64_t task_index = begin; task_index < end; ++task_index) {
+            const int64_t img = task_index / groups, g = task_index % groups;
+            const float* qkv = &s.qkv[static_cast<size_t>(img) * n_tok * 3 * C];
+            float* out = &s.t0[static_cast<size_t>(img) * n_tok * C];
             for (int n = 0; n < n_tok; ++n) {
-                const float* row = &s.qkv[static_cast<size_t>(n) * 3 * C + g * cg];
+                const float* row = qkv + static_cast<size_t>(n) * 3 * C + g * cg;
                 for (int a = 0; a < cg; ++a) {
                     qt[static_cast<size_t>(a) * n_tok + n] = row[a] * scale;
                     kt[static_cast<size_t>(a) * n_tok + n] = row[C + a];
@@ -158,21 +169,21 @@ void channel_attention_residual(float* x, int n_tok, int C, int groups, const Da
             matmul(qt, cg, n_tok, WeightRef{GGMLType::F32, kt, cg, n_tok}, nullptr, A, cg, nullptr);
             for (int a = 0; a < cg; ++a) softmax_row(A + a * cg, cg);
             // out[n][a] = sum_c v[n][c] A[a][c]: v read in place (row stride 3C), written into s.t0 (consumed)
-            matmul(&s.qkv[2 * C + g * cg], n_tok, 3 * C, WeightRef{GGMLType::F32, A, cg, cg}, nullptr,
-                   &s.t0[g * cg], C, nullptr);
+            matmul(qkv + 2 * C + g * cg, n_tok, 3 * C, WeightRef{GGMLType::F32, A, cg, cg}, nullptr, out + g * cg, C,
+                   nullptr);
         }
     };
     if (pool)
-        pool->parallel_for(groups, task);
+        pool->parallel_for(static_cast<int64_t>(B) * groups, task);
     else
-        task(0, groups, 0);
-    s.t1.resize(static_cast<size_t>(n_tok) * C);
-    linear(s.t0.data(), n_tok, b.attn_out_w, &b.attn_out_b, s.t1.data(), pool);
-    add_inplace(x, s.t1.data(), static_cast<int64_t>(n_tok) * C);
+        task(0, static_cast<int64_t>(B) * groups, 0);
+    s.t1.resize(static_cast<size_t>(rows) * C);
+    linear(s.t0.data(), rows, b.attn_out_w, &b.attn_out_b, s.t1.data(), pool);
+    add_inplace(x, s.t1.data(), rows * C);
 }
 
 // x += fc2(GELU(fc1(LN(x))))
-void mlp_residual(float* x, int n_tok, int C, const DavitSubBlock& b, DavitScratch& s, ThreadPool* pool, double eps) {
+void mlp_residual(float* x, int64_t n_tok, int C, const DavitSubBlock& b, DavitScratch& s, ThreadPool* pool, double eps) {
     const int hidden = static_cast<int>(b.ffn_up_w.shape[0]);
     s.t0.resize(static_cast<size_t>(n_tok) * C);
     layer_norm_to(x, s.t0.data(), n_tok, C, b.ffn_norm_w.f32(), b.ffn_norm_b.f32(), eps);
@@ -186,7 +197,7 @@ void mlp_residual(float* x, int n_tok, int C, const DavitSubBlock& b, DavitScrat
 
 }  // namespace
 
-void davit_forward(const Model& m, const float* pixels, int H, int W, DavitScratch& s, ThreadPool* pool,
+void davit_forward(const Model& m, const float* pixels, int B, int H, int W, DavitScratch& s, ThreadPool* pool,
                    std::vector<float>& out, int& out_h, int& out_w) {
     const ModelConfig& c = m.config();
     const double eps = c.eps_ln;
@@ -197,8 +208,9 @@ void davit_forward(const Model& m, const float* pixels, int H, int W, DavitScrat
         const int k = c.patch_size[st], stride = c.patch_stride[st], pad = c.patch_padding[st];
         const float* in = pixels;
         if (st > 0) {
-            // tokens (h*w, cin); pre-norm applies before the conv when patch_prenorm
-            if (c.patch_prenorm[st]) layer_norm(s.x.data(), static_cast<int64_t>(h) * w, cin, S.norm_w.f32(), S.norm_b.f32(), eps);
+            // tokens (B * h * w, cin); the pre-norm applies before the conv when patch_prenorm
+            if (c.patch_prenorm[st])
+                layer_norm(s.x.data(), static_cast<int64_t>(B) * h * w, cin, S.norm_w.f32(), S.norm_b.f32(), eps);
             s.y.swap(s.x);
             in = s.y.data();
         } else if (c.patch_prenorm[st]) {
@@ -206,27 +218,27 @@ void davit_forward(const Model& m, const float* pixels, int H, int W, DavitScrat
         }
         const int Ho = (h + 2 * pad - k) / stride + 1, Wo = (w + 2 * pad - k) / stride + 1;
         if (Ho <= 0 || Wo <= 0) fail("image of ", H, "x", W, " px is too small for DaViT stage ", st);
-        s.x.resize(static_cast<size_t>(Ho) * Wo * C);
-        int ho, wo;
-        conv2d_im2col(in, st == 0, h, w, cin, S.conv_w, S.conv_b, k, stride, pad, s.col, s.x.data(), ho, wo, pool);
-        h = ho;
-        w = wo;
-        if (!c.patch_prenorm[st]) layer_norm(s.x.data(), static_cast<int64_t>(h) * w, C, S.norm_w.f32(), S.norm_b.f32(), eps);
+        s.x.resize(static_cast<size_t>(B) * Ho * Wo * C);
+        patch_embed(in, B, st == 0, h, w, cin, S.conv_w, S.conv_b, k, stride, pad, s.col, s.x.data(), pool);
+        h = Ho;
+        w = Wo;
+        const int64_t rows = static_cast<int64_t>(B) * h * w;
+        if (!c.patch_prenorm[st]) layer_norm(s.x.data(), rows, C, S.norm_w.f32(), S.norm_b.f32(), eps);
         for (int j = 0; j < c.davit_depths[st]; ++j) {
             const DavitSubBlock& sp = S.spatial[j];
-            dwconv_residual(s.x.data(), h, w, C, sp, sp.dw1_w, sp.dw1_b, s.t1);
-            window_attention_residual(s.x.data(), h, w, C, c.davit_heads[st], c.window_size, sp, s, pool, eps);
-            dwconv_residual(s.x.data(), h, w, C, sp, sp.dw2_w, sp.dw2_b, s.t1);
-            mlp_residual(s.x.data(), h * w, C, sp, s, pool, eps);
+            dwconv_residual(s.x.data(), B, h, w, C, sp.dw1_w, sp.dw1_b, s.t1);
+            window_attention_residual(s.x.data(), B, h, w, C, c.davit_heads[st], c.window_size, sp, s, pool, eps);
+            dwconv_residual(s.x.data(), B, h, w, C, sp.dw2_w, sp.dw2_b, s.t1);
+            mlp_residual(s.x.data(), rows, C, sp, s, pool, eps);
             const DavitSubBlock& ch = S.channel[j];
-            dwconv_residual(s.x.data(), h, w, C, ch, ch.dw1_w, ch.dw1_b, s.t1);
-            channel_attention_residual(s.x.data(), h * w, C, c.davit_groups[st], ch, s, pool, eps);
-            dwconv_residual(s.x.data(), h, w, C, ch, ch.dw2_w, ch.dw2_b, s.t1);
-            mlp_residual(s.x.data(), h * w, C, ch, s, pool, eps);
+            dwconv_residual(s.x.data(), B, h, w, C, ch.dw1_w, ch.dw1_b, s.t1);
+            channel_attention_residual(s.x.data(), B, h * w, C, c.davit_groups[st], ch, s, pool, eps);
+            dwconv_residual(s.x.data(), B, h, w, C, ch.dw2_w, ch.dw2_b, s.t1);
+            mlp_residual(s.x.data(), rows, C, ch, s, pool, eps);
         }
         cin = C;
     }
-    out.assign(s.x.begin(), s.x.begin() + static_cast<size_t>(h) * w * cin);
+    out.assign(s.x.begin(), s.x.begin() + static_cast<size_t>(B) * h * w * cin);
     out_h = h;
     out_w = w;
 }

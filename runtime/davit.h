@@ -13,13 +13,15 @@ struct DavitScratch {
     std::vector<float> x, y, t0, t1, col, qkv, attn, win;
 };
 
-// pixels: 3 x H x W (CHW), CLIP-normalised. Writes out = [h * w, C_last] and the grid size.
-void davit_forward(const Model& m, const float* pixels, int H, int W, DavitScratch& s, ThreadPool* pool,
+// pixels: B images of 3 x H x W (CHW), CLIP-normalised, one after the other. The images share every matrix product
+// (twice the rows per product for the two camera views); attention and convolutions stay per image.
+// Writes out = [B, h * w, C_last] and the grid size.
+void davit_forward(const Model& m, const float* pixels, int B, int H, int W, DavitScratch& s, ThreadPool* pool,
                    std::vector<float>& out, int& out_h, int& out_w);
 
-// Exposed for tests: y[Ho*Wo, Cout] = conv2d(x) for an HWC (tokens) or CHW input.
-void conv2d_im2col(const float* x, bool x_is_chw, int H, int W, int Cin, const Tensor& weight, const Tensor& bias,
-                   int k, int stride, int pad, std::vector<float>& col, float* y, int& Ho, int& Wo, ThreadPool* pool);
+// y[B * Ho * Wo, Cout] = conv2d(x) of B inputs, each HWC (tokens) or CHW, through im2col and one matrix product.
+void patch_embed(const float* x, int B, bool x_is_chw, int H, int W, int Cin, const Tensor& weight,
+                 const Tensor& bias, int k, int stride, int pad, std::vector<float>& col, float* y, ThreadPool* pool);
 // y = depthwise 3x3 conv (padding 1) of HWC tokens x, with bias.
 void depthwise_conv3x3(const float* x, int H, int W, int C, const float* w, const float* b, float* y);
 

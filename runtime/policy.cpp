@@ -66,34 +66,35 @@ void policy_predict(const Model& m, PolicyState& st, const Observation& obs, con
     const int heights[views] = {obs.static_height, obs.gripper_height};
     const char* names[views] = {"static image", "gripper image"};
 
-    // ---- 2. vision tower per view -> visual tokens H_v = [static | gripper]
-    int tokens_per_view = 0;
-    double t_pre = 0, t_vision = 0;
+    // ---- 2. vision tower, both views in one pass -> visual tokens H_v = [static | gripper]
+    auto t0 = Clock::now();
+    const size_t view_pixels = static_cast<size_t>(3) * size * size;
+    st.pixels.resize(views * view_pixels);
     for (int v = 0; v < views; ++v) {
-        auto t0 = Clock::now();
-        prepare_image(rgb[v], widths[v], heights[v], size, names[v], st.pixels);
-        t_pre += ms_since(t0);
-        t0 = Clock::now();
-        int gh = 0, gw = 0;
-        davit_forward(m, st.pixels.data(), size, size, st.davit, pool, st.grid_tokens, gh, gw);
-        if (v == 0 && keep) {
-            out.pixel_static = st.pixels;
-            out.davit_static = st.grid_tokens;
-            out.davit_grid = gh;
-        }
-        tokens_per_view = 1 + gh * gw;
-        st.visual.resize(static_cast<size_t>(views) * tokens_per_view * D);
-        image_tokens(m, st.grid_tokens.data(), gh, gw, st.pooled, &st.visual[static_cast<size_t>(v) * tokens_per_view * D],
-                     pool);
-        t_vision += ms_since(t0);
+        prepare_image(rgb[v], widths[v], heights[v], size, names[v], st.view_pixels);
+        std::copy(st.view_pixels.begin(), st.view_pixels.end(), st.pixels.begin() + v * view_pixels);
     }
+    out.timings.preprocess = ms_since(t0);
+    t0 = Clock::now();
+    int gh = 0, gw = 0;
+    davit_forward(m, st.pixels.data(), views, size, size, st.davit, pool, st.grid_tokens, gh, gw);
+    const size_t grid_floats = static_cast<size_t>(gh) * gw * c.vision_dim();
+    if (keep) {
+        out.pixel_static.assign(st.pixels.begin(), st.pixels.begin() + view_pixels);
+        out.davit_static.assign(st.grid_tokens.begin(), st.grid_tokens.begin() + grid_floats);
+        out.davit_grid = gh;
+    }
+    const int tokens_per_view = 1 + gh * gw;
+    st.visual.resize(static_cast<size_t>(views) * tokens_per_view * D);
+    for (int v = 0; v < views; ++v)
+        image_tokens(m, &st.grid_tokens[v * grid_floats], gh, gw, st.pooled,
+                     &st.visual[static_cast<size_t>(v) * tokens_per_view * D], pool);
+    out.timings.vision = ms_since(t0);
     const int Nv = views * tokens_per_view;
     out.n_visual_tokens = Nv;
-    out.timings.preprocess = t_pre;
-    out.timings.vision = t_vision;
 
     // ---- 3. text and proprio embeddings, selector, encoder sequence (spec 9.6 / 9.7)
-    auto t0 = Clock::now();
+    t0 = Clock::now();
     embed_rows(m.text.tok_embd, out.token_ids, D, st.text_embd);
     const int L = static_cast<int>(out.token_ids.size());
     const int n_prop = static_cast<int>(out.proprio_ids.size());

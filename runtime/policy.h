@@ -64,7 +64,7 @@ public:
     ActionContext action_ctx;
     TimeConditioning time_cond;
     SelectorResult selection;
-    std::vector<float> pixels, grid_tokens, pooled, visual, text_embd, prop_embd, prop_guide, sequence, z;
+    std::vector<float> pixels, view_pixels, grid_tokens, pooled, visual, text_embd, prop_embd, prop_guide, sequence, z;
 
 private:
     ThreadPool pool_;
