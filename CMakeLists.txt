@@ -50,6 +50,12 @@ file(GLOB TP_TOOLS CONFIGURE_DEPENDS tools/*.cpp)
 add_executable(thinkproprio ${TP_TOOLS})
 target_link_libraries(thinkproprio PRIVATE tp_core CLI11::CLI11)
 
+# C API example: a C program using only include/thinkproprio.h (linked as C++ for the static library's runtime).
+add_executable(tp_example_predict examples/predict.c)
+target_include_directories(tp_example_predict PRIVATE ${CMAKE_SOURCE_DIR}/include)
+target_link_libraries(tp_example_predict PRIVATE tp_core m)
+set_target_properties(tp_example_predict PROPERTIES LINKER_LANGUAGE CXX C_STANDARD 99)
+
 # Tests: one GoogleTest executable per tests/*_test.cpp, each test case registered with CTest.
 enable_testing()
 include(GoogleTest)
@@ -60,8 +66,9 @@ foreach(test_src ${TP_TESTS})
   target_link_libraries(${test_name} PRIVATE tp_core GTest::gtest GTest::gtest_main)
   target_compile_definitions(${test_name} PRIVATE
     TP_SOURCE_DIR="${CMAKE_SOURCE_DIR}" TP_SHARED_DIR="${TP_SHARED_DIR}"
-    TP_BINARY_DIR="${CMAKE_BINARY_DIR}" TP_CLI="$<TARGET_FILE:thinkproprio>")
-  add_dependencies(${test_name} thinkproprio)
+    TP_BINARY_DIR="${CMAKE_BINARY_DIR}" TP_CLI="$<TARGET_FILE:thinkproprio>"
+    TP_EXAMPLE_PREDICT="$<TARGET_FILE:tp_example_predict>")
+  add_dependencies(${test_name} thinkproprio tp_example_predict)
   gtest_discover_tests(${test_name} DISCOVERY_MODE PRE_TEST DISCOVERY_TIMEOUT 60
     PROPERTIES TIMEOUT 900)
 endforeach()

@@ -242,6 +242,33 @@ TEST(RunCli, JsonOutputHasTheDocumentedFields) {
     EXPECT_NE(table.out.find("kept visual tokens:"), std::string::npos) << table.out;
 }
 
+TEST(CApi, CExampleProgramRuns) {
+    auto r = tp_test::run(std::string(TP_EXAMPLE_PREDICT) + " '" + fixture().gguf + "'");
+    ASSERT_EQ(r.exit_code, 0) << r.err;
+    EXPECT_NE(r.out.find("kept "), std::string::npos) << r.out;
+    auto bad = tp_test::run(std::string(TP_EXAMPLE_PREDICT) + " /nonexistent.gguf");
+    EXPECT_EQ(bad.exit_code, 1);
+    EXPECT_NE(bad.err.find("/nonexistent.gguf"), std::string::npos) << bad.err;  // through the log callback
+}
+
+TEST(RunCli, BadFilesGiveOneLineErrorsNamingThem) {
+    const Fixture& f = fixture();
+    tp_test::write_file(f.dir + "/not-an-image.png", "this is not a PNG");
+    tp_test::write_file(f.dir + "/not-a-model.gguf", "GGUF but not really");
+    const std::string args = " --instruction x --proprio 0,0,0,0,0,0,0,0,0,0,0,0,0,0,0 --seed 1";
+    auto r = tp_test::run(tp_test::cli() + " run '" + f.dir + "/not-a-model.gguf' --static '" + f.dir +
+                          "/not-an-image.png' --gripper '" + f.dir + "/not-an-image.png'" + args);
+    EXPECT_EQ(r.exit_code, 1);
+    EXPECT_NE(r.err.find("not-a-model.gguf"), std::string::npos) << r.err;
+    r = tp_test::run(tp_test::cli() + " run '" + f.gguf + "' --static '" + f.dir + "/not-an-image.png' --gripper '" +
+                     f.dir + "/not-an-image.png'" + args);
+    EXPECT_EQ(r.exit_code, 1);
+    EXPECT_NE(r.err.find("not-an-image.png"), std::string::npos) << r.err;
+    r = tp_test::run(tp_test::cli() + " run '" + f.gguf + "' --static /nonexistent.png --gripper /nonexistent.png" + args);
+    EXPECT_EQ(r.exit_code, 2);
+    EXPECT_NE(r.err.find("/nonexistent.png"), std::string::npos) << r.err;
+}
+
 TEST(CApi, PredictsAndReportsErrors) {
     tp_model* model = nullptr;
     ASSERT_EQ(tp_model_load("/nonexistent/model.gguf", tp_model_default_params(), &model), TP_ERR_MODEL);
