@@ -138,7 +138,8 @@ def main(argv=None):
     ap.add_argument("--warmup", type=int, default=1)
     ap.add_argument("--kv-cache", action="store_true", help="also time the cached cross-attention K/V variant")
     ap.add_argument("--check", action="store_true", help="compare actions with ThinkProprioRef.run() once")
-    ap.add_argument("--profile", action="store_true", help="torch.profiler top ops of one step (first thread count)")
+    ap.add_argument("--profile", action="store_true", help="torch.profiler top ops of one step")
+    ap.add_argument("--profile-threads", type=int, default=1)
     ap.add_argument("--json", help="write all results here")
     a = ap.parse_args(argv)
 
@@ -201,7 +202,10 @@ def main(argv=None):
                             print("  note: actions differ from the first run by %.3g" % d, flush=True)
                 ref.linear = _orig_linear
                 mean = {s: float(np.mean([r[s] for r in runs])) for s in STAGES} if runs else None
-                results.append({"threads": nt, "kv_cache": kv, "runs": runs, "mean_ms": mean})
+                med = {s: float(np.median([r[s] for r in runs])) for s in STAGES} if runs else None
+                mn = {s: float(np.min([r[s] for r in runs])) for s in STAGES} if runs else None
+                results.append({"threads": nt, "kv_cache": kv, "runs": runs, "mean_ms": mean, "median_ms": med,
+                                "min_ms": mn})
                 if mean:
                     print("MEAN threads=%d kv_cache=%s (%d steps): %s" % (nt, kv, len(runs), "  ".join(
                         "%s %.1f" % (s, mean[s]) for s in STAGES)), flush=True)
@@ -212,7 +216,7 @@ def main(argv=None):
             print("check vs ThinkProprioRef.run(): max|d actions| = %g, same kept: %s" % (
                 info["check_max_abs_vs_run"], info["check_same_kept"]), flush=True)
         if a.profile:
-            torch.set_num_threads(int(a.threads.split(",")[0]))
+            torch.set_num_threads(a.profile_threads)
             from torch.profiler import profile, ProfilerActivity
             with profile(activities=[ProfilerActivity.CPU]) as prof:
                 timed_step(m, s_u8, g_u8, ids, q, noise)
@@ -222,7 +226,8 @@ def main(argv=None):
     info["rss_steps_MiB"] = vm_status()  # VmHWM here = peak since the reset after loading
     info["ru_maxrss_MiB"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     info["results"] = results
-    print("RSS: %s (VmHWM = peak during the steps if hwm_reset=%s); ru_maxrss (whole process) %.0f MiB" % (
+    print("RSS: %s (VmHWM = peak during the steps if hwm_reset=%s); ru_maxrss now %.0f MiB (also reset by "
+          "clear_refs; the load peak is ru_maxrss_after_load)" % (
         info["rss_steps_MiB"], info["hwm_reset"], info["ru_maxrss_MiB"]), flush=True)
     if a.json:
         with open(a.json, "w") as f:
