@@ -27,29 +27,13 @@
 
 namespace tp {
 
-GGMLType convert_type_from_name(const std::string& name) {
-    std::string s = name;
-    for (auto& ch : s) ch = static_cast<char>(std::tolower(static_cast<unsigned char>(ch)));
-    if (s == "f32") return GGMLType::F32;
-    if (s == "f16") return GGMLType::F16;
-    if (s == "bf16") return GGMLType::BF16;
-    if (s == "q8_0") return GGMLType::Q8_0;
-    if (s == "q4_0") return GGMLType::Q4_0;
-    fail("unknown tensor type '", name, "' (use f32, f16, bf16, q8_0 or q4_0)");
-}
+GGMLType convert_type_from_name(const std::string& name) { return ggml_type_from_name(name); }
 
 namespace {
 
 const char* kPromptTemplate =
     "Agent Type: 1-arm Franka Panda, Action Space: Delta End-Effector,  Task Instruction: {instruction}";
 
-std::string shape_str(const std::vector<int64_t>& s) {
-    std::ostringstream os;
-    os << "[";
-    for (size_t i = 0; i < s.size(); ++i) os << (i ? "," : "") << s[i];
-    os << "]";
-    return os.str();
-}
 
 template <typename T>
 std::string join(const std::vector<T>& v, const char* sep, size_t max_items = 10) {
@@ -264,8 +248,8 @@ ConvertReport convert_checkpoint(const ConvertOptions& opt, std::FILE* log) {
             const SourceTensor& s = ck->tensors[i];
             SourceTensor e = ck->ema_weights[i];
             if (e.shape != s.shape)
-                fail(file, ": ema_weights[", i, "] has shape ", shape_str(e.shape), " but state-dict entry ", i,
-                     " (", s.name, ") has shape ", shape_str(s.shape));
+                fail(file, ": ema_weights[", i, "] has shape ", shape_string(e.shape), " but state-dict entry ", i,
+                     " (", s.name, ") has shape ", shape_string(s.shape));
             e.name = s.name;
             ema_named.push_back(std::move(e));
         }
@@ -460,8 +444,8 @@ ConvertReport convert_checkpoint(const ConvertOptions& opt, std::FILE* log) {
                         break;
                     }
             }
-            fail(file, ": tensor ", assigned_key[i], " has shape ", shape_str(t.shape), ", expected ",
-                 shape_str(e.shape), ": ", why, " (config ", rep.config_source, ")");
+            fail(file, ": tensor ", assigned_key[i], " has shape ", shape_string(t.shape), ", expected ",
+                 shape_string(e.shape), ": ", why, " (config ", rep.config_source, ")");
         }
         Plan p;
         p.e = &e;
@@ -620,7 +604,7 @@ ConvertReport convert_checkpoint(const ConvertOptions& opt, std::FILE* log) {
                 for (const auto& t : rep.tensors)
                     if (t.type != GGMLType::F32)
                         std::fprintf(log, "%-40s %-5s %-16s %10.3e %10.3e\n", t.gguf.c_str(), ggml_type_name(t.type),
-                                     shape_str(t.shape).c_str(), t.rel_rmse, t.rel_max_abs);
+                                     shape_string(t.shape).c_str(), t.rel_rmse, t.rel_max_abs);
             } else {
                 std::fprintf(log, "%-6s %7s %12s %12s  %s\n", "type", "tensors", "mean_rmse", "worst_rmse",
                              "worst tensor (rel_max)");

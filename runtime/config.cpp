@@ -332,6 +332,7 @@ ModelConfig ModelConfig::from_gguf(const GGUFReader& r) {
                                            ? static_cast<double>(x.i)
                                            : static_cast<double>(x.u);
             bad("a number");
+            return 0.0;  // not reached: bad() throws
         };
         std::visit(
             [&](auto m) {

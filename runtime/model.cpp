@@ -1,19 +1,10 @@
 #include "runtime/model.h"
 
-#include <sstream>
 
 #include "formats/error.h"
 
 namespace tp {
 namespace {
-
-std::string shape_str(const std::vector<int64_t>& s) {
-    std::ostringstream os;
-    os << "[";
-    for (size_t i = 0; i < s.size(); ++i) os << (i ? ", " : "") << s[i];
-    os << "]";
-    return os.str();
-}
 
 // Looks tensors up by GGUF name and checks their PyTorch-order shape. Every failure names file and tensor.
 struct TensorLoader {
@@ -31,7 +22,7 @@ struct TensorLoader {
         t.shape = info->torch_shape();
         t.data = info->data;
         if (!shape.empty() && t.shape != shape)
-            fail(r.path(), ": tensor '", name, "' has shape ", shape_str(t.shape), ", expected ", shape_str(shape));
+            fail(r.path(), ": tensor '", name, "' has shape ", shape_string(t.shape), ", expected ", shape_string(shape));
         return t;
     }
     Tensor get_f32(const std::string& name, const std::vector<int64_t>& shape, bool required = true) const {
