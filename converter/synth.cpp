@@ -77,6 +77,13 @@ struct LayoutBuilder {
         for (size_t i = 1; i < shape.size(); ++i) fan_in *= shape[i];
         add(name, std::move(shape), SynthInit::Normal, 0.0, gain / std::sqrt(static_cast<double>(fan_in)));
     }
+    // nn.Linear weight whose first head_rows rows use gain head_gain instead of gain.
+    void linear_split(const std::string& name, std::vector<int64_t> shape, int64_t head_rows, double head_gain) {
+        const int64_t fan_in = shape[1];
+        linear(name, shape, 1.0);
+        specs.back().head_elems = head_rows * fan_in;
+        specs.back().head_std = head_gain / std::sqrt(static_cast<double>(fan_in));
+    }
     void bias(const std::string& name, int64_t n) { add(name, {n}, SynthInit::Normal, 0.0, 0.02); }
     void norm_w(const std::string& name, int64_t n) { add(name, {n}, SynthInit::NormOnes, 1.0, 0.05); }
     void linear_b(const std::string& prefix, int64_t out, int64_t in, double gain = 1.0) {
@@ -110,7 +117,10 @@ std::vector<SynthSpec> synth_layout(const ModelConfig& c, bool flower) {
         L.bias(p + ".proj.bias", out);
         L.layer_norm(p + ".norm", c.patch_prenorm[s] ? in : out);
     }
+    int64_t grid = c.image_size;  // token grid side per stage at the configured image size
     for (int s = 0; s < c.n_stages(); ++s) {
+        grid = (grid + 2 * c.patch_padding[s] - c.patch_size[s]) / c.patch_stride[s] + 1;
+        const double qk_gain = std::pow(static_cast<double>(std::max<int64_t>(grid * grid, 1)), -0.25);
         const int64_t C = c.davit_dims[s], M = static_cast<int64_t>(c.mlp_ratio * c.davit_dims[s]);
         for (int j = 0; j < c.davit_depths[s]; ++j) {
             for (int sub = 0; sub < 2; ++sub) {
@@ -120,7 +130,12 @@ std::vector<SynthSpec> synth_layout(const ModelConfig& c, bool flower) {
                 L.linear(p + ".conv1.fn.dw.weight", {C, 1, 3, 3}, 0.3);
                 L.bias(p + ".conv1.fn.dw.bias", C);
                 L.layer_norm(attn + ".norm", C);
-                L.linear_b(attn + ".fn.qkv", 3 * C, C);
+                if (sub == 0) {
+                    L.linear_b(attn + ".fn.qkv", 3 * C, C);
+                } else {
+                    L.linear_split(attn + ".fn.qkv.weight", {3 * C, C}, 2 * C, qk_gain);
+                    L.bias(attn + ".fn.qkv.bias", 3 * C);
+                }
                 L.linear_b(attn + ".fn.proj", C, C);
                 L.linear(p + ".conv2.fn.dw.weight", {C, 1, 3, 3}, 0.3);
                 L.bias(p + ".conv2.fn.dw.bias", C);
@@ -218,7 +233,8 @@ void fill_f32(const SynthSpec& sp, const ModelConfig& c, uint64_t seed, bool ema
         case SynthInit::NormOnes: {
             SplitMix64 g(synth_stream_seed(seed, sp.name));
             const double mean = sp.init == SynthInit::NormOnes ? 1.0 : sp.mean;
-            for (int64_t i = 0; i < n; ++i) dst[i] = static_cast<float>(mean + sp.std * g.normal());
+            for (int64_t i = 0; i < n; ++i)
+                dst[i] = static_cast<float>(mean + (i < sp.head_elems ? sp.head_std : sp.std) * g.normal());
             if (ema) {
                 SplitMix64 e(synth_stream_seed(seed, sp.name + "#ema"));
                 for (int64_t i = 0; i < n; ++i)

@@ -11,7 +11,11 @@
 // Scales ("sane": activations stay O(1) through the network):
 //   nn.Linear / conv weights  N(0, (gain / sqrt(fan_in))^2), gain 1; depthwise 3x3 convs gain 0.3 (they sit on a
 //                             residual path without a norm); image_projection (x·W, [in, out]) fan_in = rows;
-//                             adaLN modCX gain 0.5; adaLN_modulation.2 gain 0.5 (NON-zero: the paths are exercised)
+//                             adaLN modCX gain 0.5; adaLN_modulation.2 gain 0.5 (NON-zero: the paths are exercised);
+//                             channel attention's q and k rows (the first 2C rows of qkv) gain n^-1/4, n = the stage's
+//                             token count at image_size: its logits sum q k over all n tokens, so on a smooth image
+//                             (coherent tokens) gain 1 gives logits ~ sqrt(n), a near one-hot softmax that amplifies
+//                             weight rounding ~40x (seen with seed 8); trained Florence weights do not do that
 //   biases                    N(0, 0.02^2)
 //   norm weights              1 + N(0, 0.05^2);  LayerNorm biases N(0, 0.02^2)
 //   word embedding (shared)   N(0, 0.5^2) (large enough that text and proprio tokens matter); the encoder
@@ -65,6 +69,8 @@ struct SynthSpec {
     std::vector<int64_t> shape;  // PyTorch order
     SynthInit init = SynthInit::Normal;
     double mean = 0.0, std = 0.0;  // Normal: mean + std * z; NormOnes: 1 + std * z
+    int64_t head_elems = 0;        // Normal: the first head_elems values use head_std instead of std
+    double head_std = 0.0;
     std::string copy_of;           // CopyOf
     int64_t numel() const;
 };
