@@ -2,6 +2,7 @@
 #include <cmath>
 #include <cstring>
 #include <limits>
+#include <thread>
 
 #include <gtest/gtest.h>
 #include <nlohmann/json.hpp>
@@ -113,6 +114,31 @@ TEST(Policy, BatchEqualsSingleCalls) {
         EXPECT_EQ(batch[i].kept, single.kept) << "observation " << i;
     }
     EXPECT_NE(batch[0].actions_preclamp, batch[1].actions_preclamp);
+}
+
+TEST(Policy, OneModelServesContextsOnSeveralThreads) {
+    auto model = tp::Model::load(fixture().gguf);
+    Inputs a = make_inputs(224, 12), b = make_inputs(224, 13, "open the drawer");
+    tp::PolicyOptions opt;
+    tp::PolicyResult serial_a, serial_b;
+    {
+        tp::PolicyState st(*model, 1);
+        tp::policy_predict(*model, st, a.obs, opt, serial_a);
+        tp::policy_predict(*model, st, b.obs, opt, serial_b);
+    }
+    tp::PolicyResult par_a, par_b;
+    std::thread ta([&] {
+        tp::PolicyState st(*model, 1);
+        for (int i = 0; i < 3; ++i) tp::policy_predict(*model, st, a.obs, opt, par_a);
+    });
+    std::thread tb([&] {
+        tp::PolicyState st(*model, 1);
+        for (int i = 0; i < 3; ++i) tp::policy_predict(*model, st, b.obs, opt, par_b);
+    });
+    ta.join();
+    tb.join();
+    EXPECT_EQ(par_a.actions_preclamp, serial_a.actions_preclamp);
+    EXPECT_EQ(par_b.actions_preclamp, serial_b.actions_preclamp);
 }
 
 TEST(Policy, PrecomputedTimeTablesEqualRuntimeComputation) {
