@@ -12,6 +12,7 @@
 #include <nlohmann/json.hpp>
 
 #include "formats/npy.h"
+#include "kernels/kernels.h"
 #include "runtime/image.h"
 #include "runtime/model.h"
 #include "runtime/policy.h"
@@ -113,14 +114,12 @@ std::vector<int> read_i64_as_int(const std::string& path) {
     return out;
 }
 
-class PolicyGolden : public ::testing::TestWithParam<std::string> {};
-
-TEST_P(PolicyGolden, MatchesReference) {
-    const std::string dir = golden_root() + "/" + GetParam();
+void check_case(const std::string& name) {
+    const std::string dir = golden_root() + "/" + name;
     const json meta = read_json(dir + "/meta.json");
     std::string why;
     const std::string gguf = model_for(meta, why);
-    if (gguf.empty()) GTEST_SKIP() << why;
+    if (gguf.empty()) GTEST_SKIP() << why;  // only the shared trained checkpoint can be absent
     auto model = tp::Model::load(gguf);
     ASSERT_EQ(model->has_selector(), !meta["flower_mode"].get<bool>());
 
@@ -159,7 +158,8 @@ TEST_P(PolicyGolden, MatchesReference) {
         EXPECT_EQ(r.both, meta["counts"]["both"].get<int>());
         expect_close(dir, "context_token", r.context_token, 1e-4);
     }
-    std::printf("case %s: %zu of %d visual tokens kept, %d encoder tokens\n", GetParam().c_str(), r.kept.size(),
+    std::printf("case %s (%s): %zu of %d visual tokens kept, %d encoder tokens\n", name.c_str(),
+                tp::isa_name(tp::active_isa()), r.kept.size(),
                 r.n_visual_tokens, r.n_encoder_tokens);
     expect_close(dir, "pixel_static", r.pixel_static, 1e-6);
     {
@@ -175,6 +175,23 @@ TEST_P(PolicyGolden, MatchesReference) {
         expect_close(dir, "velocity_step" + std::to_string(k), r.velocities[k], 1e-4);
     expect_close(dir, "actions_preclamp", r.actions_preclamp, 1e-4);
     expect_close(dir, "actions", r.actions, 1e-4);
+}
+
+class PolicyGolden : public ::testing::TestWithParam<std::string> {};
+
+TEST_P(PolicyGolden, MatchesReference) { check_case(GetParam()); }
+
+// The portable and AVX2 kernels reach the same answers end to end (the dispatch picks AVX-512 on this machine).
+TEST(PolicyGoldenIsa, EveryIsaTheCpuHasMatchesReference) {
+    const tp::Isa best = tp::active_isa();
+    for (tp::Isa isa : {tp::Isa::Scalar, tp::Isa::AVX2, tp::Isa::AVX512}) {
+        if (!tp::isa_supported(isa)) continue;
+        SCOPED_TRACE(tp::isa_name(isa));
+        tp::set_active_isa(isa);
+        check_case("synth-tiny-224-1");
+        check_case("synth-flower-112-0");
+    }
+    tp::set_active_isa(best);
 }
 
 INSTANTIATE_TEST_SUITE_P(Cases, PolicyGolden, ::testing::ValuesIn(case_names()),
