@@ -49,6 +49,7 @@ target_include_directories(tp_core PUBLIC ${OpenCV_INCLUDE_DIRS})
 file(GLOB TP_TOOLS CONFIGURE_DEPENDS tools/*.cpp)
 add_executable(thinkproprio ${TP_TOOLS})
 target_link_libraries(thinkproprio PRIVATE tp_core CLI11::CLI11)
+target_compile_definitions(thinkproprio PRIVATE THINKPROPRIO_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
 
 # C API example: a C program using only include/thinkproprio.h (linked as C++ for the static library's runtime).
 add_executable(tp_example_predict examples/predict.c)

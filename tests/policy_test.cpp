@@ -268,6 +268,39 @@ TEST(RunCli, JsonOutputHasTheDocumentedFields) {
     EXPECT_NE(table.out.find("kept visual tokens:"), std::string::npos) << table.out;
 }
 
+TEST(BenchCli, ReportsStagesPerThreadCount) {
+    auto r = tp_test::run(tp_test::cli() + " bench '" + fixture().gguf + "' --threads 1,2 --steps 2 --warmup 0 --json");
+    ASSERT_EQ(r.exit_code, 0) << r.err;
+    auto j = nlohmann::json::parse(r.out);
+    ASSERT_EQ(j["thinkproprio"].size(), 2u);
+    EXPECT_EQ(j["thinkproprio"][1]["threads"], 2);
+    for (const char* s : {"preprocess", "vision", "selector", "encoder", "action", "total"}) {
+        EXPECT_GT(j["thinkproprio"][0]["mean_ms"][s].get<double>(), 0.0) << s;
+        EXPECT_LE(j["thinkproprio"][0]["min_ms"][s].get<double>(), j["thinkproprio"][0]["mean_ms"][s].get<double>());
+    }
+    EXPECT_NE(j["machine"]["cpu_flags"].get<std::string>().find("sse4.2"), std::string::npos);
+    auto bad = tp_test::run(tp_test::cli() + " bench '" + fixture().gguf + "' --threads 0");
+    EXPECT_EQ(bad.exit_code, 2);
+    EXPECT_NE(bad.err.find("--threads"), std::string::npos) << bad.err;
+}
+
+TEST(BenchCli, ComparesWithThePyTorchReferenceInTheSameRun) {
+    if (tp_test::run("/usr/bin/python3 -c 'import torch'").exit_code != 0)
+        GTEST_SKIP() << "/usr/bin/python3 cannot import torch (Debian python3-torch): the reference timing is skipped";
+    auto r = tp_test::run(tp_test::cli() + " bench '" + fixture().gguf + "' --threads 1 --steps 1 --warmup 0 --json" +
+                          " --reference '" + fixture().dir + "/tiny.safetensors'");
+    ASSERT_EQ(r.exit_code, 0) << r.err;
+    auto j = nlohmann::json::parse(r.out);
+    ASSERT_TRUE(j.contains("reference"));
+    EXPECT_GT(j["reference"]["results"][0]["mean_ms"]["total"].get<double>(), 0.0);
+    // same inputs and noise, f32 model: the two implementations agree
+    const auto& ra = j["reference"]["actions"];
+    double d = 0;
+    for (size_t t = 0; t < ra.size(); ++t)
+        for (size_t k = 0; k < ra[t].size(); ++k) d = std::max(d, std::fabs(ra[t][k].get<double>() - j["actions"][t * 7 + k].get<double>()));
+    EXPECT_LT(d, 1e-4);
+}
+
 TEST(CApi, CExampleProgramRuns) {
     auto r = tp_test::run(std::string(TP_EXAMPLE_PREDICT) + " '" + fixture().gguf + "'");
     ASSERT_EQ(r.exit_code, 0) << r.err;

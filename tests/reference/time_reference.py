@@ -132,6 +132,7 @@ def main(argv=None):
     ap.add_argument("--token-ids", help="comma-separated ids (default: run the node tokenizer once)")
     ap.add_argument("--proprio", default=DEFAULT_PROPRIO)
     ap.add_argument("--noise-seed", type=int, default=0)
+    ap.add_argument("--noise", help="comma-separated act_window x action_dim initial z (overrides --noise-seed)")
     ap.add_argument("--dtype", default="float32", choices=["float32", "float64"])
     ap.add_argument("--threads", default="2,1", help="comma-separated torch.set_num_threads values")
     ap.add_argument("--steps", type=int, default=3, help="timed steps per thread count (mean reported)")
@@ -171,6 +172,8 @@ def main(argv=None):
     info["token_ids"] = ids
     q = [float(s) for s in a.proprio.split(",")]
     noise = np.random.RandomState(a.noise_seed).standard_normal((cfg["act_window"], cfg["action_dim"])).astype(np.float32)
+    if a.noise:
+        noise = np.array([float(v) for v in a.noise.split(",")], dtype=np.float32).reshape(cfg["act_window"], cfg["action_dim"])
     s_u8, g_u8 = ref.load_image(a.static), ref.load_image(a.gripper)
 
     info["hwm_reset"] = reset_hwm()
