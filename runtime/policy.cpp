@@ -41,6 +41,17 @@ std::string build_prompt(const Model& m, const std::string& instruction) {
     return strip(p);
 }
 
+Observation observation_from_images(const RgbImage& static_view, const RgbImage& gripper_view) {
+    Observation obs;
+    obs.static_rgb = static_view.rgb.data();
+    obs.static_width = static_view.width;
+    obs.static_height = static_view.height;
+    obs.gripper_rgb = gripper_view.rgb.data();
+    obs.gripper_width = gripper_view.width;
+    obs.gripper_height = gripper_view.height;
+    return obs;
+}
+
 PolicyState::PolicyState(const Model& m, int n_threads) : pool_(n_threads < 1 ? 1 : n_threads) { (void)m; }
 
 void policy_predict(const Model& m, PolicyState& st, const Observation& obs, const PolicyOptions& opt,

@@ -11,6 +11,7 @@
 #include "runtime/action_head.h"
 #include "runtime/davit.h"
 #include "runtime/encoder.h"
+#include "runtime/image.h"
 #include "runtime/model.h"
 #include "runtime/selector.h"
 
@@ -26,6 +27,9 @@ struct Observation {
     const float* noise = nullptr;         // act_window x action_dim initial z at t = 1; null: drawn from seed
     uint64_t seed = 0;
 };
+
+// An observation whose two views point into decoded images (which must outlive it); the rest is left default.
+Observation observation_from_images(const RgbImage& static_view, const RgbImage& gripper_view);
 
 struct PolicyOptions {
     int image_size = 0;      // 0: the model's image_size; else images are brought to this size (e.g. 112)

@@ -7,6 +7,7 @@
 
 #include "formats/error.h"
 #include "formats/npy.h"
+#include "tests/test_expect.h"
 #include "tests/test_util.h"
 
 namespace {
@@ -21,16 +22,7 @@ std::vector<T> values(const tp::NpyArray& a) {
     return v;
 }
 
-template <typename F>
-void expect_error(F f, const std::vector<std::string>& needles) {
-    try {
-        f();
-        ADD_FAILURE() << "no tp::Error thrown; expected one mentioning " << needles.back();
-    } catch (const tp::Error& e) {
-        std::string msg = e.what();
-        for (const auto& n : needles) EXPECT_NE(msg.find(n), std::string::npos) << "message: " << msg << "\nmissing: " << n;
-    }
-}
+using tp_test::expect_error;
 
 TEST(Npy, ReadsNumpyWrittenFiles) {
     auto a = tp::read_npy(fixture("f4.npy"));

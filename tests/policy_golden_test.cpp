@@ -126,13 +126,7 @@ void check_case(const std::string& name) {
     tp::RgbImage st = tp::load_image(dir + "/static.png"), gr = tp::load_image(dir + "/gripper.png");
     std::vector<int64_t> nshape;
     std::vector<float> noise = tp::read_npy_f32(dir + "/noise.npy", &nshape);
-    tp::Observation obs;
-    obs.static_rgb = st.rgb.data();
-    obs.static_width = st.width;
-    obs.static_height = st.height;
-    obs.gripper_rgb = gr.rgb.data();
-    obs.gripper_width = gr.width;
-    obs.gripper_height = gr.height;
+    tp::Observation obs = tp::observation_from_images(st, gr);
     obs.instruction = meta["instruction"];
     obs.proprio = meta["proprio"].get<std::vector<double>>();
     obs.noise = noise.data();

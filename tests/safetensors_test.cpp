@@ -9,6 +9,7 @@
 
 #include "formats/checkpoint.h"
 #include "formats/error.h"
+#include "tests/test_expect.h"
 #include "tests/test_util.h"
 
 namespace {
@@ -21,16 +22,7 @@ std::vector<float> f32(const tp::SourceTensor& t) {
     return v;
 }
 
-template <typename F>
-void expect_error(F f, const std::vector<std::string>& needles) {
-    try {
-        f();
-        ADD_FAILURE() << "no tp::Error thrown; expected one mentioning " << needles.back();
-    } catch (const tp::Error& e) {
-        std::string msg = e.what();
-        for (const auto& n : needles) EXPECT_NE(msg.find(n), std::string::npos) << "message: " << msg << "\nmissing: " << n;
-    }
-}
+using tp_test::expect_error;
 
 // A safetensors file from a header string and a data blob.
 std::string make_file(const std::string& header, const std::string& data, int64_t len_override = -1) {

@@ -108,13 +108,7 @@ int bench_main(int argc, char** argv) {
     // One initial z for both implementations (from the documented generator, seed 0), so their actions compare.
     std::vector<float> noise(static_cast<size_t>(c.act_window) * c.action_dim);
     tp::gaussian_noise(0, noise.data(), static_cast<int>(noise.size()));
-    tp::Observation obs;
-    obs.static_rgb = st.rgb.data();
-    obs.static_width = st.width;
-    obs.static_height = st.height;
-    obs.gripper_rgb = gr.rgb.data();
-    obs.gripper_width = gr.width;
-    obs.gripper_height = gr.height;
+    tp::Observation obs = tp::observation_from_images(st, gr);
     obs.instruction = instruction;
     obs.proprio = proprio;
     obs.noise = noise.data();

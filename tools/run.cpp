@@ -137,13 +137,7 @@ int run_main(int argc, char** argv) {
     const tp::ModelConfig& c = model->config();
     tp::RgbImage st = tp::load_image(static_path), gr = tp::load_image(gripper_path);
     std::vector<float> noise;
-    tp::Observation obs;
-    obs.static_rgb = st.rgb.data();
-    obs.static_width = st.width;
-    obs.static_height = st.height;
-    obs.gripper_rgb = gr.rgb.data();
-    obs.gripper_width = gr.width;
-    obs.gripper_height = gr.height;
+    tp::Observation obs = tp::observation_from_images(st, gr);
     obs.instruction = instruction;
     obs.proprio = proprio;
     obs.seed = seed;
