@@ -30,6 +30,8 @@ file(GLOB TP_FORMATS   CONFIGURE_DEPENDS formats/*.cpp)
 file(GLOB TP_KERNELS   CONFIGURE_DEPENDS kernels/*.cpp)
 file(GLOB TP_RUNTIME   CONFIGURE_DEPENDS runtime/*.cpp runtime/samplers/*.cpp)
 file(GLOB TP_CONVERTER CONFIGURE_DEPENDS converter/*.cpp)
+# analysis/: episode folders, results files, selection statistics, overlays (above the runtime, used by the tools).
+file(GLOB TP_ANALYSIS  CONFIGURE_DEPENDS analysis/*.cpp)
 
 foreach(src ${TP_KERNELS})
   if(src MATCHES "_avx512\\.cpp$")
@@ -40,7 +42,7 @@ foreach(src ${TP_KERNELS})
   endif()
 endforeach()
 
-add_library(tp_core STATIC ${TP_FORMATS} ${TP_KERNELS} ${TP_RUNTIME} ${TP_CONVERTER})
+add_library(tp_core STATIC ${TP_FORMATS} ${TP_KERNELS} ${TP_RUNTIME} ${TP_CONVERTER} ${TP_ANALYSIS})
 target_include_directories(tp_core PUBLIC ${CMAKE_SOURCE_DIR} ${CMAKE_SOURCE_DIR}/include)
 target_link_libraries(tp_core PUBLIC Threads::Threads nlohmann_json::nlohmann_json Eigen3::Eigen
   ${OpenCV_LIBS} SUNDIALS::arkode SUNDIALS::cvode SUNDIALS::nvecserial SUNDIALS::sunnonlinsolfixedpoint ccd)
