@@ -26,31 +26,86 @@ find_package(GTest REQUIRED)
 # chosen at start-up from the CPU's features (kernels/cpu_features.cpp), so one binary runs on any x86-64.
 add_compile_options(-Wall -Wextra -Wno-unused-parameter)
 
-file(GLOB TP_FORMATS   CONFIGURE_DEPENDS formats/*.cpp)
-file(GLOB TP_KERNELS   CONFIGURE_DEPENDS kernels/*.cpp)
-file(GLOB TP_RUNTIME   CONFIGURE_DEPENDS runtime/*.cpp runtime/samplers/*.cpp)
-file(GLOB TP_CONVERTER CONFIGURE_DEPENDS converter/*.cpp)
-# analysis/: episode folders, results files, selection statistics, overlays (above the runtime, used by the tools).
-file(GLOB TP_ANALYSIS  CONFIGURE_DEPENDS analysis/*.cpp)
+# ISA flags by file-name suffix, for any source of any folder: foo_avx512bf16.cpp gets TP_ISA_FLAGS_avx512bf16.
+# A file gets exactly the instructions its suffix names, so nothing outside what its dispatch check tests for.
+set(TP_ISA_FLAGS_avx2       -mavx2 -mfma -mf16c)
+set(TP_ISA_FLAGS_avx512     ${TP_ISA_FLAGS_avx2} -mavx512f -mavx512bw -mavx512vl -mavx512dq)
+set(TP_ISA_FLAGS_avx512bf16 ${TP_ISA_FLAGS_avx512} -mavx512bf16)
+set(TP_ISA_FLAGS_avx512vnni ${TP_ISA_FLAGS_avx512} -mavx512vnni)
 
-foreach(src ${TP_KERNELS})
-  if(src MATCHES "_avx512\\.cpp$")
-    set_source_files_properties(${src} PROPERTIES COMPILE_OPTIONS
-      "-mavx512f;-mavx512bw;-mavx512vl;-mavx512dq;-mavx512vnni;-mavx512bf16;-mfma;-mf16c;-mavx2")
-  elseif(src MATCHES "_avx2\\.cpp$")
-    set_source_files_properties(${src} PROPERTIES COMPILE_OPTIONS "-mavx2;-mfma;-mf16c")
-  endif()
+function(tp_set_isa_flags)
+  foreach(src ${ARGN})
+    if(src MATCHES "_([a-z0-9]+)\\.(c|cc|cpp)$")
+      set(isa ${CMAKE_MATCH_1})  # (not in the same if(): its arguments are expanded before MATCHES sets this)
+      if(DEFINED TP_ISA_FLAGS_${isa})
+        set_source_files_properties(${src} PROPERTIES COMPILE_OPTIONS "${TP_ISA_FLAGS_${isa}}")
+      endif()
+    endif()
+  endforeach()
+endfunction()
+
+# The layer table (cmake/layers.cmake, the README's layout table) is checked before anything compiles: a file that
+# includes a folder its row does not allow fails the build, naming the file, line and rule.
+include(cmake/layers.cmake)
+set(TP_LAYER_CHECKED "")
+foreach(folder ${TP_LAYER_FOLDERS})
+  file(GLOB_RECURSE folder_files CONFIGURE_DEPENDS ${folder}/*.h ${folder}/*.hpp ${folder}/*.c ${folder}/*.cc
+       ${folder}/*.cpp)
+  list(FILTER folder_files EXCLUDE REGEX "/node_modules/")
+  list(APPEND TP_LAYER_CHECKED ${folder_files})
 endforeach()
+add_custom_command(OUTPUT ${CMAKE_BINARY_DIR}/layer_check.stamp
+  COMMAND ${CMAKE_COMMAND} -DTP_ROOT=${CMAKE_SOURCE_DIR} -DTP_STAMP=${CMAKE_BINARY_DIR}/layer_check.stamp
+          -P ${CMAKE_SOURCE_DIR}/cmake/check_layers.cmake
+  DEPENDS ${TP_LAYER_CHECKED} cmake/layers.cmake cmake/check_layers.cmake
+  COMMENT "Checking includes against the layer table (cmake/layers.cmake)" VERBATIM)
+add_custom_target(tp_layer_check DEPENDS ${CMAKE_BINARY_DIR}/layer_check.stamp)
 
-add_library(tp_core STATIC ${TP_FORMATS} ${TP_KERNELS} ${TP_RUNTIME} ${TP_CONVERTER} ${TP_ANALYSIS})
-target_include_directories(tp_core PUBLIC ${CMAKE_SOURCE_DIR} ${CMAKE_SOURCE_DIR}/include)
-target_link_libraries(tp_core PUBLIC Threads::Threads nlohmann_json::nlohmann_json Eigen3::Eigen
-  ${OpenCV_LIBS} SUNDIALS::arkode SUNDIALS::cvode SUNDIALS::nvecserial SUNDIALS::sunnonlinsolfixedpoint ccd)
-target_include_directories(tp_core PUBLIC ${OpenCV_INCLUDE_DIRS})
+# One static library per library folder, tp_<folder>, from every .cpp under it (subfolders too), linked to exactly
+# the tp_<folder> its row lists plus the given packages. A header-only folder is an INTERFACE library.
+# TP_SOURCES_<folder> keeps each one's sources (for a later shared library made of the same layers).
+function(tp_add_layer folder)
+  cmake_parse_arguments(L "" "" "PACKAGES" ${ARGN})
+  file(GLOB_RECURSE sources CONFIGURE_DEPENDS ${folder}/*.cpp)
+  tp_set_isa_flags(${sources})
+  if(sources)
+    add_library(tp_${folder} STATIC ${sources})
+    set(scope PUBLIC)
+  else()
+    add_library(tp_${folder} INTERFACE)
+    set(scope INTERFACE)
+  endif()
+  target_include_directories(tp_${folder} ${scope} ${CMAKE_SOURCE_DIR})
+  foreach(used ${TP_LAYER_USES_${folder}})
+    if(TARGET tp_${used})
+      target_link_libraries(tp_${folder} ${scope} tp_${used})
+    endif()
+  endforeach()
+  target_link_libraries(tp_${folder} ${scope} ${L_PACKAGES})
+  add_dependencies(tp_${folder} tp_layer_check)
+  set(TP_SOURCES_${folder} ${sources} PARENT_SCOPE)
+endfunction()
+
+add_library(tp_include INTERFACE)  # the C header, include/thinkproprio.h
+target_include_directories(tp_include INTERFACE ${CMAKE_SOURCE_DIR}/include)
+
+tp_add_layer(base)
+tp_add_layer(formats   PACKAGES nlohmann_json::nlohmann_json)
+tp_add_layer(kernels   PACKAGES Threads::Threads)
+tp_add_layer(runtime   PACKAGES nlohmann_json::nlohmann_json Eigen3::Eigen ${OpenCV_LIBS} SUNDIALS::arkode
+                                SUNDIALS::cvode SUNDIALS::nvecserial SUNDIALS::sunnonlinsolfixedpoint ccd)
+target_include_directories(tp_runtime PUBLIC ${OpenCV_INCLUDE_DIRS})
+tp_add_layer(converter PACKAGES nlohmann_json::nlohmann_json)
+tp_add_layer(analysis)   # episode folders, results files, selection statistics, overlays (used by the tools)
+
+# Every library layer: what the tools, tests and examples link.
+add_library(tp_core INTERFACE)
+target_link_libraries(tp_core INTERFACE tp_converter tp_analysis)
 
 file(GLOB TP_TOOLS CONFIGURE_DEPENDS tools/*.cpp)
 add_executable(thinkproprio ${TP_TOOLS})
 target_link_libraries(thinkproprio PRIVATE tp_core CLI11::CLI11)
+add_dependencies(thinkproprio tp_layer_check)
 target_compile_definitions(thinkproprio PRIVATE THINKPROPRIO_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
 
 # C API example: a C program using only include/thinkproprio.h (linked as C++ for the static library's runtime).
@@ -70,8 +125,8 @@ foreach(test_src ${TP_TESTS})
   target_compile_definitions(${test_name} PRIVATE
     TP_SOURCE_DIR="${CMAKE_SOURCE_DIR}" TP_SHARED_DIR="${TP_SHARED_DIR}"
     TP_BINARY_DIR="${CMAKE_BINARY_DIR}" TP_CLI="$<TARGET_FILE:thinkproprio>"
-    TP_EXAMPLE_PREDICT="$<TARGET_FILE:tp_example_predict>")
-  add_dependencies(${test_name} thinkproprio tp_example_predict)
+    TP_EXAMPLE_PREDICT="$<TARGET_FILE:tp_example_predict>" TP_CMAKE_COMMAND="${CMAKE_COMMAND}")
+  add_dependencies(${test_name} thinkproprio tp_example_predict tp_layer_check)
   gtest_discover_tests(${test_name} DISCOVERY_MODE PRE_TEST DISCOVERY_TIMEOUT 60
     PROPERTIES TIMEOUT 900)
 endforeach()

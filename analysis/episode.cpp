@@ -10,7 +10,7 @@
 #include <map>
 #include <sstream>
 
-#include "formats/error.h"
+#include "base/error.h"
 
 namespace tp {
 namespace {

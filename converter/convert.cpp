@@ -17,11 +17,11 @@
 #include <sstream>
 #include <thread>
 
+#include "base/error.h"
 #include "converter/name_table.h"
 #include "converter/precompute.h"
 #include "converter/tokenizer_import.h"
 #include "formats/checkpoint.h"
-#include "formats/error.h"
 #include "formats/gguf.h"
 #include "runtime/tokenizer.h"
 

@@ -3,7 +3,7 @@
 #include <cctype>
 #include <sstream>
 
-#include "formats/error.h"
+#include "base/error.h"
 
 namespace tp {
 

@@ -6,7 +6,7 @@
 #include <map>
 #include <memory>
 
-#include "formats/error.h"
+#include "base/error.h"
 #include "runtime/action_head.h"
 #include "runtime/model.h"
 #include "runtime/selector.h"

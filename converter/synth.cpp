@@ -8,8 +8,8 @@
 #include <sstream>
 #include <thread>
 
+#include "base/error.h"
 #include "formats/atomic_file.h"
-#include "formats/error.h"
 #include "formats/ggml_types.h"
 
 namespace tp {

@@ -7,7 +7,7 @@
 #include <unistd.h>
 #include <vector>
 
-#include "formats/error.h"
+#include "base/error.h"
 
 namespace tp {
 

@@ -2,8 +2,8 @@
 // format dispatch of open_checkpoint and Checkpoint::find.
 #include <cstring>
 
+#include "base/error.h"
 #include "formats/checkpoint.h"
-#include "formats/error.h"
 
 namespace tp {
 

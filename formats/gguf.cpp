@@ -11,8 +11,8 @@
 #include <cstring>
 #include <limits>
 
+#include "base/error.h"
 #include "formats/atomic_file.h"
-#include "formats/error.h"
 
 static_assert(__BYTE_ORDER__ == __ORDER_LITTLE_ENDIAN__, "the GGUF reader / writer assume a little-endian host");
 

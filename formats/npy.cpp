@@ -7,8 +7,8 @@
 #include <cstring>
 #include <limits>
 
+#include "base/error.h"
 #include "formats/atomic_file.h"
-#include "formats/error.h"
 #include "formats/mapped_file.h"
 
 namespace tp {

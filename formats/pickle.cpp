@@ -6,7 +6,7 @@
 #include <limits>
 #include <set>
 
-#include "formats/error.h"
+#include "base/error.h"
 
 namespace tp::pickle {
 

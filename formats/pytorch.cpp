@@ -17,9 +17,9 @@
 #include <set>
 #include <unordered_map>
 
+#include "base/error.h"
 #include "formats/atomic_file.h"
 #include "formats/checkpoint.h"
-#include "formats/error.h"
 #include "formats/pickle.h"
 
 namespace tp {

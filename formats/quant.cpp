@@ -7,7 +7,7 @@
 #include <cmath>
 #include <cstring>
 
-#include "formats/error.h"
+#include "base/error.h"
 
 namespace tp {
 

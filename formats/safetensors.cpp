@@ -7,9 +7,9 @@
 #include <limits>
 #include <set>
 
+#include "base/error.h"
 #include "formats/atomic_file.h"
 #include "formats/checkpoint.h"
-#include "formats/error.h"
 
 namespace tp {
 

@@ -3,15 +3,14 @@
 // A feature counts only when both the CPU reports it and the OS saves the register state it needs: AVX/AVX2/FMA/F16C
 // need XCR0 bits 1-2 (SSE + YMM state), AVX-512 additionally bits 5-7 (opmask, ZMM_Hi256, Hi16_ZMM).
 //
-// Isa::AVX512 needs avx512f/bw/vl/dq plus fma/f16c/avx2. kernels/*_avx512.cpp is compiled with -mavx512vnni and
-// -mavx512bf16 as well, but our AVX-512 kernels are pure f32 code (no integer dot products, no bf16 arithmetic), so
-// GCC emits neither, and Skylake-X / Ice Lake class CPUs without avx512_bf16 can still use them.
+// Isa::AVX512 needs avx512f/bw/vl/dq plus fma/f16c/avx2: exactly the flags *_avx512.cpp files are compiled with
+// (CMakeLists.txt, TP_ISA_FLAGS_avx512), so Skylake-X / Ice Lake class CPUs without avx512_bf16 can use them.
 #include <atomic>
 #include <cstdlib>
 #include <cstring>
 #include <string>
 
-#include "formats/error.h"
+#include "base/error.h"
 #include "kernels/kernels.h"
 
 #if defined(__x86_64__) || defined(__i386__)

@@ -10,7 +10,7 @@
 #include <new>
 #include <vector>
 
-#include "formats/error.h"
+#include "base/error.h"
 #include "kernels/kernels.h"
 #include "kernels/matmul_internal.h"
 

@@ -2,7 +2,7 @@
 // f32 dot product in k order (no FMA, no reassociation), then + bias.
 #include <vector>
 
-#include "formats/error.h"
+#include "base/error.h"
 #include "kernels/kernels.h"
 
 namespace tp {

@@ -10,7 +10,7 @@
 #include <thread>
 #include <vector>
 
-#include "formats/error.h"
+#include "base/error.h"
 #include "kernels/kernels.h"
 
 #if defined(__x86_64__) || defined(__i386__)

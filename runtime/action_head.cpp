@@ -3,7 +3,7 @@
 #include <cmath>
 #include <cstring>
 
-#include "formats/error.h"
+#include "base/error.h"
 #include "runtime/encoder.h"
 
 namespace tp {

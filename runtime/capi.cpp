@@ -7,7 +7,7 @@
 #include <new>
 #include <string>
 
-#include "formats/error.h"
+#include "base/error.h"
 #include "runtime/model.h"
 #include "runtime/policy.h"
 #include "thinkproprio.h"

@@ -9,7 +9,7 @@
 #include <sstream>
 #include <variant>
 
-#include "formats/error.h"
+#include "base/error.h"
 #include "formats/gguf.h"
 
 namespace tp {

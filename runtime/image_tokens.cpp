@@ -1,6 +1,6 @@
 #include "runtime/image_tokens.h"
 
-#include "formats/error.h"
+#include "base/error.h"
 
 namespace tp {
 

@@ -1,7 +1,7 @@
 #include "runtime/model.h"
 
 
-#include "formats/error.h"
+#include "base/error.h"
 
 namespace tp {
 namespace {

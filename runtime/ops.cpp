@@ -6,7 +6,7 @@
 #include <unsupported/Eigen/SpecialFunctions>
 #include <cstring>
 
-#include "formats/error.h"
+#include "base/error.h"
 
 namespace tp {
 

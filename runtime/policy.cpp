@@ -5,7 +5,7 @@
 #include <cmath>
 #include <cstring>
 
-#include "formats/error.h"
+#include "base/error.h"
 #include "runtime/image.h"
 #include "runtime/image_tokens.h"
 #include "runtime/proprio.h"

@@ -2,7 +2,7 @@
 
 #include <cmath>
 
-#include "formats/error.h"
+#include "base/error.h"
 
 namespace tp {
 

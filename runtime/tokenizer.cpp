@@ -11,7 +11,7 @@
 #include <algorithm>
 #include <queue>
 
-#include "formats/error.h"
+#include "base/error.h"
 #include "formats/gguf.h"
 #include "runtime/unicode_tables.h"
 

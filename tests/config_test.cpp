@@ -1,7 +1,7 @@
 // ModelConfig: defaults (spec 10 full column), tiny(), JSON parsing with warnings / type errors, validate(), GGUF.
 #include <gtest/gtest.h>
 
-#include "formats/error.h"
+#include "base/error.h"
 #include "formats/gguf.h"
 #include "runtime/config.h"
 #include "tests/test_util.h"

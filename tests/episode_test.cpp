@@ -6,7 +6,7 @@
 #include <opencv2/imgcodecs.hpp>
 
 #include "analysis/episode.h"
-#include "formats/error.h"
+#include "base/error.h"
 #include "tests/test_util.h"
 
 namespace fs = std::filesystem;

@@ -21,7 +21,7 @@
 
 #include <nlohmann/json.hpp>
 
-#include "formats/error.h"
+#include "base/error.h"
 #include "formats/gguf.h"
 #include "tests/test_util.h"
 

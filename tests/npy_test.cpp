@@ -5,7 +5,7 @@
 #include <cstring>
 #include <limits>
 
-#include "formats/error.h"
+#include "base/error.h"
 #include "formats/npy.h"
 #include "tests/test_expect.h"
 #include "tests/test_util.h"

@@ -7,7 +7,7 @@
 #include <gtest/gtest.h>
 #include <nlohmann/json.hpp>
 
-#include "formats/error.h"
+#include "base/error.h"
 #include "formats/npy.h"
 #include "runtime/action_head.h"
 #include "runtime/image.h"

@@ -7,8 +7,8 @@
 #include <fstream>
 #include <limits>
 
+#include "base/error.h"
 #include "formats/checkpoint.h"
-#include "formats/error.h"
 #include "formats/pickle.h"
 #include "tests/test_util.h"
 

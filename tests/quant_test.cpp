@@ -8,7 +8,7 @@
 #include <random>
 #include <vector>
 
-#include "formats/error.h"
+#include "base/error.h"
 #include "formats/ggml_types.h"
 
 using namespace tp;

@@ -4,7 +4,7 @@
 
 #include <gtest/gtest.h>
 
-#include "formats/error.h"
+#include "base/error.h"
 #include "runtime/image.h"
 #include "runtime/proprio.h"
 #include "runtime/sampler.h"

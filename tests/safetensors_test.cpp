@@ -7,8 +7,8 @@
 #include <cstring>
 #include <limits>
 
+#include "base/error.h"
 #include "formats/checkpoint.h"
-#include "formats/error.h"
 #include "tests/test_expect.h"
 #include "tests/test_util.h"
 

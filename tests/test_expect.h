@@ -5,7 +5,7 @@
 
 #include <gtest/gtest.h>
 
-#include "formats/error.h"
+#include "base/error.h"
 
 namespace tp_test {
 

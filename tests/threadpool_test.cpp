@@ -11,7 +11,7 @@
 #include <thread>
 #include <vector>
 
-#include "formats/error.h"
+#include "base/error.h"
 #include "kernels/kernels.h"
 
 namespace {

@@ -7,8 +7,8 @@
 
 #include <nlohmann/json.hpp>
 
+#include "base/error.h"
 #include "converter/tokenizer_import.h"
-#include "formats/error.h"
 #include "formats/gguf.h"
 #include "runtime/tokenizer.h"
 #include "runtime/unicode_tables.h"

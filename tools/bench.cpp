@@ -15,7 +15,7 @@
 
 #include <nlohmann/json.hpp>
 
-#include "formats/error.h"
+#include "base/error.h"
 #include "kernels/kernels.h"
 #include "runtime/image.h"
 #include "runtime/model.h"

@@ -7,8 +7,8 @@
 #include <cstdio>
 #include <string>
 
+#include "base/error.h"
 #include "converter/convert.h"
-#include "formats/error.h"
 #include "tools/command.h"
 
 namespace {

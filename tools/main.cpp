@@ -6,7 +6,7 @@
 #include <string>
 #include <vector>
 
-#include "formats/error.h"
+#include "base/error.h"
 #include "tools/command.h"
 
 namespace tp_cli {

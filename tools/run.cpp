@@ -8,7 +8,7 @@
 
 #include <nlohmann/json.hpp>
 
-#include "formats/error.h"
+#include "base/error.h"
 #include "formats/npy.h"
 #include "runtime/image.h"
 #include "runtime/model.h"

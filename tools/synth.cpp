@@ -8,8 +8,8 @@
 #include <cstdio>
 #include <string>
 
+#include "base/error.h"
 #include "converter/synth.h"
-#include "formats/error.h"
 #include "tools/command.h"
 
 namespace {

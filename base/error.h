@@ -1,5 +1,6 @@
-// One error type for the whole C++ code base. The message always names what was wrong: the file, the tensor,
-// the key or the argument. The C API turns it into a status code plus the context's last-error text.
+// The base layer, which every folder may use: one error type for the whole C++ code base. The message always names
+// what was wrong: the file, the tensor, the key or the argument. The C API turns it into a status code plus the
+// context's last-error text.
 #pragma once
 #include <cstdint>
 #include <sstream>
