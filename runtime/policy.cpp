@@ -135,6 +135,7 @@ void policy_predict(const Model& m, PolicyState& st, const Observation& obs, con
         out.lang_only = st.selection.lang_only;
         out.prop_only = st.selection.prop_only;
         out.both = st.selection.both;
+        out.selector_fallback_rows = st.selection.fallback_rows;
         out.timings.selector = ms_since(t0);
         for (int j : out.kept) append(&st.visual[static_cast<size_t>(j) * D], 1);
         append(st.selection.ctx.data(), 1);
@@ -147,6 +148,7 @@ void policy_predict(const Model& m, PolicyState& st, const Observation& obs, con
         out.kept.clear();
         for (int j = 0; j < Nv; ++j) out.kept.push_back(j);
         out.lang_only = out.prop_only = out.both = 0;
+        out.selector_fallback_rows = 0;
         out.timings.selector = 0;
         append(st.visual.data(), Nv);
         append(flow.data(), 1);

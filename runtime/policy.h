@@ -45,6 +45,7 @@ struct PolicyResult {
     std::vector<float> actions, actions_preclamp;  // act_window x action_dim
     std::vector<int> kept_lang, kept_prop, kept;   // indices into the N_v visual tokens (static view first)
     int lang_only = 0, prop_only = 0, both = 0;
+    int selector_fallback_rows = 0;                // votes not certified in f32, recomputed in double (selector.h)
     std::vector<int32_t> token_ids, proprio_ids;
     int n_visual_tokens = 0, n_encoder_tokens = 0;
     StageTimings timings;

@@ -152,9 +152,9 @@ void check_case(const std::string& name) {
         EXPECT_EQ(r.both, meta["counts"]["both"].get<int>());
         expect_close(dir, "context_token", r.context_token, 1e-4);
     }
-    std::printf("case %s (%s): %zu of %d visual tokens kept, %d encoder tokens\n", name.c_str(),
-                tp::isa_name(tp::active_isa()), r.kept.size(),
-                r.n_visual_tokens, r.n_encoder_tokens);
+    std::printf("case %s (%s): %zu of %d visual tokens kept (%d of %d selector rows recomputed in double), "
+                "%d encoder tokens\n", name.c_str(), tp::isa_name(tp::active_isa()), r.kept.size(), r.n_visual_tokens,
+                r.selector_fallback_rows, model->has_selector() ? 2 * r.n_visual_tokens : 0, r.n_encoder_tokens);
     expect_close(dir, "pixel_static", r.pixel_static, 1e-6);
     {
         std::vector<int64_t> s;

@@ -145,6 +145,7 @@ int bench_main(int argc, char** argv) {
         out["thinkproprio"].push_back({{"threads", threads}, {"mean_ms", mean}, {"min_ms", min}});
     }
     out["kept"] = r.kept.size();
+    out["selector_fallback_rows"] = r.selector_fallback_rows;
     out["n_visual_tokens"] = r.n_visual_tokens;
     out["actions"] = r.actions;
 
