@@ -91,6 +91,7 @@ target_include_directories(tp_include INTERFACE ${CMAKE_SOURCE_DIR}/include)
 
 tp_add_layer(base)
 tp_add_layer(formats   PACKAGES nlohmann_json::nlohmann_json)
+tp_add_layer(shield    PACKAGES nlohmann_json::nlohmann_json ccd)  # safety shield: scene, motion model, libccd checks
 tp_add_layer(kernels   PACKAGES Threads::Threads)
 tp_add_layer(runtime   PACKAGES nlohmann_json::nlohmann_json Eigen3::Eigen ${OpenCV_LIBS} SUNDIALS::arkode
                                 SUNDIALS::cvode SUNDIALS::nvecserial SUNDIALS::sunnonlinsolfixedpoint ccd)
@@ -100,7 +101,7 @@ tp_add_layer(analysis)   # episode folders, results files, selection statistics,
 
 # Every library layer: what the tools, tests and examples link.
 add_library(tp_core INTERFACE)
-target_link_libraries(tp_core INTERFACE tp_converter tp_analysis)
+target_link_libraries(tp_core INTERFACE tp_converter tp_analysis tp_shield)
 
 file(GLOB TP_TOOLS CONFIGURE_DEPENDS tools/*.cpp)
 add_executable(thinkproprio ${TP_TOOLS})

@@ -7,12 +7,14 @@
 # ("runtime/model.h"); "../" is refused. A folder not listed here is not checked and not built: add a row.
 #
 # base <- formats <- kernels <- runtime <- converter <- tools, and include/ (the C header) on top of the runtime;
-# analysis/ (episodes, overlays) sits above the runtime beside the converter, used by the tools.
-set(TP_LAYER_FOLDERS base formats kernels runtime converter analysis tools tests examples include)
+# analysis/ (episodes, overlays) sits above the runtime beside the converter, used by the tools; shield/ (the safety
+# shield) sits on formats, beside the kernels, below the runtime (whose C API wraps it).
+set(TP_LAYER_FOLDERS base formats kernels shield runtime converter analysis tools tests examples include)
 
 set(TP_LAYER_USES_base      "")
 set(TP_LAYER_USES_formats   base)
 set(TP_LAYER_USES_kernels   base formats)
+set(TP_LAYER_USES_shield    base formats)
 set(TP_LAYER_USES_runtime   base formats kernels include)
 set(TP_LAYER_USES_converter base formats kernels runtime)
 set(TP_LAYER_USES_analysis  base formats kernels runtime)

@@ -30,7 +30,7 @@ std::string make_tree(const std::vector<std::pair<std::string, std::string>>& fi
 // The headers the trees below include.
 const std::vector<std::pair<std::string, std::string>> kHeaders = {
     {"base/error.h", ""},      {"formats/gguf.h", ""},  {"kernels/kernels.h", ""}, {"runtime/model.h", ""},
-    {"converter/convert.h", ""}, {"include/thinkproprio.h", ""}, {"shield/check.h", ""}};
+    {"converter/convert.h", ""}, {"include/thinkproprio.h", ""}, {"planner/check.h", ""}};
 
 std::string tree_with(const std::string& path, const std::string& text) {
     auto files = kHeaders;
@@ -95,10 +95,10 @@ TEST(Layers, AngleBracketsAndDotDotDoNotGetAround) {
 }
 
 TEST(Layers, AFolderWithoutARowIsNamed) {
-    std::string root = tree_with("runtime/policy.cpp", "#include \"shield/check.h\"\n");
+    std::string root = tree_with("runtime/policy.cpp", "#include \"planner/check.h\"\n");
     RunResult r = check_layers(root);
     EXPECT_NE(r.exit_code, 0);
-    EXPECT_NE(r.err.find("runtime/policy.cpp:1: error: includes \"shield/check.h\", but shield/ has no row in "
+    EXPECT_NE(r.err.find("runtime/policy.cpp:1: error: includes \"planner/check.h\", but planner/ has no row in "
                          "cmake/layers.cmake"),
               std::string::npos)
         << r.err;
