@@ -8,6 +8,7 @@
 #include "base/error.h"
 #include "runtime/image.h"
 #include "runtime/image_tokens.h"
+#include "runtime/prompt.h"
 #include "runtime/proprio.h"
 #include "runtime/sampler.h"
 
@@ -19,27 +20,12 @@ double ms_since(Clock::time_point t0) {
     return std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
 }
 
-std::string strip(const std::string& s) {
-    const char* ws = " \t\n\r\f\v";
-    size_t b = s.find_first_not_of(ws);
-    if (b == std::string::npos) return "";
-    size_t e = s.find_last_not_of(ws);
-    return s.substr(b, e - b + 1);
-}
-
 void embed_rows(const Tensor& table, const std::vector<int32_t>& ids, int D, std::vector<float>& out) {
     out.resize(ids.size() * static_cast<size_t>(D));
     for (size_t i = 0; i < ids.size(); ++i) table.row_f32(ids[i], &out[i * D]);
 }
 
 }  // namespace
-
-std::string build_prompt(const Model& m, const std::string& instruction) {
-    std::string p = m.prompt_template();
-    const std::string key = "{instruction}";
-    p.replace(p.find(key), key.size(), instruction);
-    return strip(p);
-}
 
 Observation observation_from_images(const RgbImage& static_view, const RgbImage& gripper_view) {
     Observation obs;

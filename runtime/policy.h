@@ -84,7 +84,4 @@ void policy_predict(const Model& m, PolicyState& st, const Observation& obs, con
 void policy_predict_batch(const Model& m, PolicyState& st, const std::vector<Observation>& obs,
                           const PolicyOptions& opt, std::vector<PolicyResult>& out);
 
-// The FLOWER prompt for an instruction (template from the model metadata, outer whitespace stripped).
-std::string build_prompt(const Model& m, const std::string& instruction);
-
 }  // namespace tp

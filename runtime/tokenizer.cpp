@@ -44,13 +44,6 @@ bool is_whitespace(uint32_t cp) {
     if (cp < 0x80) return cp == ' ' || (cp >= 0x09 && cp <= 0x0D);
     return in_ranges(kSpaceRanges, kSpaceRanges_count, cp);
 }
-}  // namespace unicode
-
-namespace {
-
-constexpr uint32_t kInvalid = 0xFFFFFFFFu;  // a byte that is not part of valid UTF-8: treated as one "other" unit
-
-// Decodes one code point at s[i]; sets len. Invalid or truncated sequences give kInvalid with len 1.
 uint32_t decode_utf8(const std::string& s, size_t i, size_t end, size_t& len) {
     const auto* p = reinterpret_cast<const unsigned char*>(s.data());
     unsigned char c = p[i];
@@ -61,14 +54,14 @@ uint32_t decode_utf8(const std::string& s, size_t i, size_t end, size_t& len) {
     if ((c & 0xE0) == 0xC0) { n = 1; cp = c & 0x1F; min = 0x80; }
     else if ((c & 0xF0) == 0xE0) { n = 2; cp = c & 0x0F; min = 0x800; }
     else if ((c & 0xF8) == 0xF0) { n = 3; cp = c & 0x07; min = 0x10000; }
-    else return kInvalid;
-    if (i + static_cast<size_t>(n) >= end) return kInvalid;  // truncated sequence
+    else return kInvalidCodepoint;
+    if (i + static_cast<size_t>(n) >= end) return kInvalidCodepoint;  // truncated sequence
     for (int k = 1; k <= n; ++k) {
         unsigned char cc = p[i + k];
-        if ((cc & 0xC0) != 0x80) return kInvalid;
+        if ((cc & 0xC0) != 0x80) return kInvalidCodepoint;
         cp = (cp << 6) | (cc & 0x3F);
     }
-    if (cp < min || cp > 0x10FFFF || (cp >= 0xD800 && cp <= 0xDFFF)) return kInvalid;
+    if (cp < min || cp > 0x10FFFF || (cp >= 0xD800 && cp <= 0xDFFF)) return kInvalidCodepoint;
     len = static_cast<size_t>(n) + 1;
     return cp;
 }
@@ -90,6 +83,14 @@ void append_utf8(std::string& out, uint32_t cp) {
         out += static_cast<char>(0x80 | (cp & 0x3F));
     }
 }
+
+}  // namespace unicode
+
+namespace {
+
+constexpr uint32_t kInvalid = unicode::kInvalidCodepoint;  // a byte that is not part of valid UTF-8
+using unicode::decode_utf8;
+using unicode::append_utf8;
 
 // GPT-2's bytes_to_unicode(): printable Latin-1 bytes map to themselves, the other 68 to U+0100.. in byte order.
 void bytes_to_unicode(uint32_t (&map)[256]) {

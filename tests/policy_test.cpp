@@ -328,6 +328,70 @@ TEST(RunCli, BadFilesGiveOneLineErrorsNamingThem) {
     EXPECT_NE(r.err.find("/nonexistent.png"), std::string::npos) << r.err;
 }
 
+// The FLOWER prompt rule (spec section 2) holds through every entry point, not only in build_prompt: the C++ API and
+// the CLI produce the Python reference's ids (tests/data/prompt_golden.json) for multi-line, padded instructions, and
+// the C API gives bitwise the actions of the plain instruction for a padded multi-line spelling of it.
+TEST(Prompt, MultiLineInstructionsReachTheModelAsFlowerBuildsThem) {
+    const nlohmann::json g = nlohmann::json::parse(tp_test::read_file(tp_test::source_dir() + "/tests/data/prompt_golden.json"));
+    auto golden_case = [&](const std::string& name) {
+        for (const auto& c : g["cases"]) if (c["name"] == name) return c;
+        throw std::runtime_error("prompt_golden.json has no case " + name);
+    };
+    auto model = tp::Model::load(fixture().gguf);
+    EXPECT_EQ(model->prompt_template(), g["prompt_template"].get<std::string>());
+    tp::PolicyState st(*model, 1);
+    for (const char* name : {"newline", "blank_lines_crlf", "mixed", "whitespace_only", "long_multiline_truncated"}) {
+        const auto c = golden_case(name);
+        Inputs in = make_inputs(112, 14, c["instruction"].get<std::string>());
+        tp::PolicyOptions opt;
+        opt.image_size = 112;
+        tp::PolicyResult r;
+        tp::policy_predict(*model, st, in.obs, opt, r);
+        EXPECT_EQ(r.token_ids, c["ids"].get<std::vector<int32_t>>()) << name;
+    }
+    // CLI: the instruction is passed byte for byte (single quotes keep newlines, tabs and UTF-8 in sh).
+    {
+        const auto c = golden_case("mixed");
+        const Fixture& f = fixture();
+        auto img = pattern_image(112, 3);
+        std::string ppm = "P6\n112 112\n255\n";
+        ppm.append(reinterpret_cast<const char*>(img.data()), img.size());
+        tp_test::write_file(f.dir + "/p.ppm", ppm);
+        const std::string ins = c["instruction"];
+        ASSERT_EQ(ins.find('\''), std::string::npos);
+        auto r = tp_test::run(tp_test::cli() + " run '" + f.gguf + "' --static '" + f.dir + "/p.ppm' --gripper '" + f.dir +
+                              "/p.ppm' --instruction '" + ins + "' --proprio 0,0,0,0,0,0,0,0,0,0,0,0,0,0,0 --seed 1 --json");
+        ASSERT_EQ(r.exit_code, 0) << r.err;
+        EXPECT_EQ(nlohmann::json::parse(r.out)["token_ids"].get<std::vector<int32_t>>(), c["ids"].get<std::vector<int32_t>>());
+    }
+    // C API: a padded, multi-line spelling of an instruction acts exactly like the plain one.
+    tp_model* cm = nullptr;
+    ASSERT_EQ(tp_model_load(fixture().gguf.c_str(), tp_model_default_params(), &cm), TP_OK);
+    tp_context_params cp = tp_context_default_params();
+    cp.image_size = 112;
+    tp_context* ctx = nullptr;
+    ASSERT_EQ(tp_context_new(cm, cp, &ctx), TP_OK);
+    Inputs in = make_inputs(112, 15);
+    auto predict = [&](const std::string& instruction) {
+        tp_observation o{};
+        o.static_view = {in.a.data(), 112, 112, 3};
+        o.gripper_view = {in.b.data(), 112, 112, 3};
+        o.instruction = instruction.c_str();
+        o.proprio = in.obs.proprio.data();
+        o.n_proprio = 15;
+        o.seed = 5;
+        std::vector<float> a(70);
+        EXPECT_EQ(tp_predict(ctx, &o, a.data(), 70), TP_OK) << tp_last_error(ctx);
+        return a;
+    };
+    const std::vector<float> plain = predict("push the red block to the left");
+    EXPECT_EQ(predict("push the red block\r\n\t to the left \xC2\xA0\n"), plain);
+    EXPECT_EQ(predict("push the red block\xE3\x80\x80\nto the left\xC2\x85"), plain);
+    EXPECT_NE(predict("push the red block\tto the left"), plain);  // a tab inside a line is kept: another prompt
+    tp_context_free(ctx);
+    tp_model_free(cm);
+}
+
 TEST(CApi, PredictsAndReportsErrors) {
     tp_model* model = nullptr;
     ASSERT_EQ(tp_model_load("/nonexistent/model.gguf", tp_model_default_params(), &model), TP_ERR_MODEL);

@@ -187,8 +187,11 @@ def tv_resize(img_chw, size):
     return T.Resize(size, antialias=True)(img_chw)
 
 
-def build_prompt(instruction):
-    return PROMPT_TEMPLATE.format(instruction=instruction).strip()
+def build_prompt(instruction, template=PROMPT_TEMPLATE):
+    """Spec 2 "Text prompt": the template filled in, then as FLOWER's generate_policy_prompt does: the whole string
+    stripped (str.strip(): every str.isspace() code point), split on "\n", every piece stripped, joined with " "."""
+    prompt = template.replace("{instruction}", instruction, 1).strip()
+    return " ".join(line.strip() for line in prompt.split("\n"))
 
 
 def truncate_ids(ids, max_len=77):

@@ -14,6 +14,12 @@ const here = path.dirname(fileURLToPath(import.meta.url));
 const outPath = process.argv[2] || path.resolve(here, '../../data/tokenizer_golden.json');
 const spec = JSON.parse(fs.readFileSync(path.join(here, 'strings.json'), 'utf8'));
 const FLOWER_MAX = 77;
+// FLOWER's prompt rule (spec section 2): Python's str.strip() (the str.isspace() code points, not JavaScript's trim
+// set), split on "\n", strip each piece, join with " ". The full set of cases for this rule is
+// tests/data/prompt_golden.json, made by the Python reference (tests/reference/make_prompt_golden.py).
+const PY_SPACE = '[\\t\\n\\v\\f\\r\\x1c-\\x20\\x85\\xa0\\u1680\\u2000-\\u200a\\u2028\\u2029\\u202f\\u205f\\u3000]';
+const pyStrip = (s) => s.replace(new RegExp(`^${PY_SPACE}+|${PY_SPACE}+$`, 'g'), '');
+const flowerPrompt = (ins) => pyStrip(spec.prompt_template.replace('{instruction}', ins)).split('\n').map(pyStrip).join(' ');
 
 const rust = await loadRust(DEFAULT_TOKENIZER_JSON);
 let js = null;
@@ -23,7 +29,7 @@ const cases = [];
 const add = (text, maxLength, kind) => cases.push({ text, max_length: maxLength, kind });
 for (const ins of spec.instructions) {
   add(ins, 0, 'instruction');
-  add(spec.prompt_template.replace('{instruction}', ins).trim(), FLOWER_MAX, 'flower_prompt');
+  add(flowerPrompt(ins), FLOWER_MAX, 'flower_prompt');
 }
 for (const s of spec.strings) add(s, 0, 'string');
 for (const t of spec.truncate) add(t.text, t.max_length, 'truncate');
