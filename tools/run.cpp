@@ -8,37 +8,16 @@
 
 #include <nlohmann/json.hpp>
 
+#include "analysis/results.h"
 #include "base/error.h"
 #include "formats/npy.h"
 #include "runtime/image.h"
 #include "runtime/model.h"
 #include "runtime/policy.h"
 #include "tools/command.h"
+#include "tools/observation_args.h"
 
 namespace {
-
-// "-0.5,0.1, 3" -> values; an unparsable item is an argument error naming its index.
-std::vector<double> parse_proprio(const std::string& text) {
-    std::vector<double> out;
-    if (text.empty()) return out;
-    size_t pos = 0;
-    int index = 0;
-    while (true) {
-        size_t comma = text.find(',', pos);
-        std::string item = text.substr(pos, comma == std::string::npos ? std::string::npos : comma - pos);
-        size_t b = item.find_first_not_of(" \t"), e = item.find_last_not_of(" \t");
-        item = b == std::string::npos ? "" : item.substr(b, e - b + 1);
-        char* end = nullptr;
-        double v = std::strtod(item.c_str(), &end);
-        if (item.empty() || *end != '\0')
-            throw CLI::ValidationError("--proprio", "value at index " + std::to_string(index) + " ('" + item + "') is not a number");
-        out.push_back(v);
-        if (comma == std::string::npos) break;
-        pos = comma + 1;
-        ++index;
-    }
-    return out;
-}
 
 template <typename T>
 std::vector<int64_t> to_i64(const std::vector<T>& v) { return std::vector<int64_t>(v.begin(), v.end()); }
@@ -73,16 +52,6 @@ void dump_intermediates(const std::string& dir, const tp::PolicyResult& r, const
     tp::write_npy_i64(p("proprio_ids.npy"), {static_cast<int64_t>(pids.size())}, pids.data());
 }
 
-nlohmann::json chunk_json(const std::vector<float>& a, int T, int A) {
-    nlohmann::json rows = nlohmann::json::array();
-    for (int t = 0; t < T; ++t) {
-        nlohmann::json row = nlohmann::json::array();
-        for (int k = 0; k < A; ++k) row.push_back(a[static_cast<size_t>(t) * A + k]);
-        rows.push_back(row);
-    }
-    return rows;
-}
-
 std::string join(const std::vector<int>& v) {
     std::string s;
     for (size_t i = 0; i < v.size(); ++i) s += (i ? " " : "") + std::to_string(v[i]);
@@ -90,31 +59,18 @@ std::string join(const std::vector<int>& v) {
 }
 
 int run_main(int argc, char** argv) {
-    // Let "--proprio -0.5,0.1" through: CLI11 would read "-0.5,0.1" as an option.
-    std::vector<std::string> args(argv, argv + argc);
-    for (size_t i = 1; i + 1 < args.size(); ++i)
-        if (args[i] == "--proprio") {
-            args[i] = "--proprio=" + args[i + 1];
-            args.erase(args.begin() + static_cast<long>(i) + 1);
-        }
+    std::vector<std::string> args = tp_cli::join_proprio_argument(argc, argv);
     std::vector<char*> cargs;
     for (auto& a : args) cargs.push_back(a.data());
 
     CLI::App app("Run the policy on one observation: two camera images, an instruction and a robot state.",
                  "thinkproprio run");
-    std::string model_path, static_path, gripper_path, instruction, proprio_text, noise_path, dump_dir;
-    uint64_t seed = 0;
+    std::string model_path, dump_dir;
+    tp_cli::ObservationArgs obs_args;
     int threads = 1, image_size = 0, steps = 0, repeat = 1;
     bool json = false;
     app.add_option("model", model_path, "model.gguf (from thinkproprio convert)")->required()->check(CLI::ExistingFile);
-    app.add_option("--static", static_path, "static camera image (PNG / JPEG)")->required()->check(CLI::ExistingFile);
-    app.add_option("--gripper", gripper_path, "gripper camera image (PNG / JPEG)")->required()->check(CLI::ExistingFile);
-    app.add_option("--instruction", instruction, "task instruction (may be empty)")->required();
-    app.add_option("--proprio", proprio_text, "robot state, comma-separated (d_q values; negatives allowed)");
-    auto* noise_opt = app.add_option("--noise", noise_path, "float32 .npy (act_window x action_dim): initial z at t = 1")
-                          ->check(CLI::ExistingFile);
-    app.add_option("--seed", seed, "draw the initial z from the documented generator (SplitMix64 + Box-Muller)")
-        ->excludes(noise_opt);
+    tp_cli::add_observation_options(app, obs_args);
     app.add_option("--threads", threads, "worker threads")->check(CLI::Range(1, 256));
     app.add_option("--image-size", image_size, "bring images to this size (default: the model's image_size)")
         ->check(CLI::Range(16, 4096));
@@ -124,30 +80,12 @@ int run_main(int argc, char** argv) {
     app.add_flag("--json", json, "print one JSON object");
     app.add_option("--dump", dump_dir, "write .npy files of the intermediates into this folder");
     tp_cli::parse_or_exit(app, static_cast<int>(cargs.size()), cargs.data());
-
-    std::vector<double> proprio;
-    try {
-        proprio = parse_proprio(proprio_text);
-    } catch (const CLI::ValidationError& e) {
-        std::fprintf(stderr, "%s: %s (see --help)\n", app.get_name().c_str(), e.what());
-        return 2;
-    }
+    if (!tp_cli::parse_observation_args(app, obs_args)) return 2;
 
     auto model = tp::Model::load(model_path);
     const tp::ModelConfig& c = model->config();
-    tp::RgbImage st = tp::load_image(static_path), gr = tp::load_image(gripper_path);
-    std::vector<float> noise;
-    tp::Observation obs = tp::observation_from_images(st, gr);
-    obs.instruction = instruction;
-    obs.proprio = proprio;
-    obs.seed = seed;
-    if (!noise_path.empty()) {
-        std::vector<int64_t> shape;
-        noise = tp::read_npy_f32(noise_path, &shape);
-        if (shape != std::vector<int64_t>{c.act_window, c.action_dim})
-            tp::fail(noise_path, ": noise must have shape (", c.act_window, ", ", c.action_dim, ")");
-        obs.noise = noise.data();
-    }
+    auto loaded = tp_cli::load_observation(obs_args, *model);
+    const tp::Observation& obs = loaded->obs;
     tp::PolicyOptions opt;
     opt.image_size = image_size;
     opt.n_steps = steps;
@@ -164,17 +102,7 @@ int run_main(int argc, char** argv) {
 
     const int T = c.act_window, A = c.action_dim;
     if (json) {
-        nlohmann::json j;
-        j["actions"] = chunk_json(r.actions, T, A);
-        j["actions_preclamp"] = chunk_json(r.actions_preclamp, T, A);
-        j["kept"] = {{"lang", r.kept_lang}, {"prop", r.kept_prop}, {"union", r.kept}};
-        j["token_ids"] = r.token_ids;
-        j["proprio_ids"] = r.proprio_ids;
-        j["n_encoder_tokens"] = r.n_encoder_tokens;
-        j["timings_ms"] = {{"preprocess", r.timings.preprocess}, {"vision", r.timings.vision},
-                           {"selector", r.timings.selector},     {"encoder", r.timings.encoder},
-                           {"action", r.timings.action},         {"total", r.timings.total}};
-        std::printf("%s\n", j.dump().c_str());
+        std::printf("%s\n", tp::policy_result_json(r, c).dump().c_str());
         return 0;
     }
     std::printf("action chunk (%d x %d, clamped to [-1, 1]):\n  step", T, A);
