@@ -66,13 +66,13 @@ cv::Mat to_mat(const RgbImage& img) {
     return cv::Mat(img.height, img.width, CV_8UC3, const_cast<uint8_t*>(img.rgb.data())).clone();
 }
 
+// The canvas is one continuous RGB buffer (made by the cv::Mat constructor, drawn into in place).
 RgbImage from_mat(const cv::Mat& m) {
+    if (!m.isContinuous() || m.type() != CV_8UC3) fail("overlay: internal canvas is not continuous 8-bit RGB");
     RgbImage img;
     img.width = m.cols;
     img.height = m.rows;
-    img.rgb.resize(static_cast<size_t>(m.cols) * m.rows * 3);
-    for (int y = 0; y < m.rows; ++y)
-        std::copy(m.ptr<uint8_t>(y), m.ptr<uint8_t>(y) + m.cols * 3, img.rgb.begin() + static_cast<size_t>(y) * m.cols * 3);
+    img.rgb.assign(m.data, m.data + m.total() * 3);
     return img;
 }
 
