@@ -6,11 +6,10 @@
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
-#include <fstream>
 #include <map>
-#include <sstream>
 
 #include "base/error.h"
+#include "formats/text_file.h"
 
 namespace tp {
 namespace {
@@ -20,11 +19,7 @@ namespace fs = std::filesystem;
 // The lines of a text file: split at '\n', a final '\n' ends the last line (it does not start an empty one), a
 // trailing '\r' is dropped (CRLF files).
 std::vector<std::string> read_lines(const std::string& path) {
-    std::ifstream f(path, std::ios::binary);
-    if (!f) fail(path, ": missing or unreadable");
-    std::stringstream ss;
-    ss << f.rdbuf();
-    const std::string text = ss.str();
+    const std::string text = read_text_file(path, "episode file");
     std::vector<std::string> lines;
     size_t pos = 0;
     while (pos < text.size()) {

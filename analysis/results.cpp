@@ -2,11 +2,10 @@
 
 #include <algorithm>
 #include <cmath>
-#include <fstream>
 #include <set>
-#include <sstream>
 
 #include "base/error.h"
+#include "formats/text_file.h"
 #include "runtime/image_tokens.h"
 
 namespace tp {
@@ -126,11 +125,7 @@ StepRecord parse_results_line(const std::string& line, const std::string& file, 
 }
 
 ResultsFile read_results(const std::string& path, bool allow_partial_last) {
-    std::ifstream f(path, std::ios::binary);
-    if (!f) fail(path, ": missing or unreadable results file");
-    std::stringstream ss;
-    ss << f.rdbuf();
-    const std::string text = ss.str();
+    const std::string text = read_text_file(path, "results file");
     ResultsFile out;
     out.path = path;
     size_t pos = 0;

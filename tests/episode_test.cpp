@@ -129,7 +129,7 @@ TEST(Episode, BadProprioLinesNameFileAndLine) {
     tp_test::write_file(p, "");
     expect_episode_error(dir, {p, "empty"});
     fs::remove(p);
-    expect_episode_error(dir, {p, "missing"});
+    expect_episode_error(dir, {p, "cannot open"});
 }
 
 TEST(Episode, InstructionLineCountMismatch) {

@@ -4,7 +4,6 @@
 #include <filesystem>
 #include <fstream>
 #include <set>
-#include <sstream>
 #include <string>
 #include <vector>
 
@@ -12,6 +11,7 @@
 #include "analysis/replay.h"
 #include "analysis/results.h"
 #include "base/error.h"
+#include "formats/text_file.h"
 #include "runtime/model.h"
 #include "tools/command.h"
 #include "tools/progress.h"
@@ -44,12 +44,8 @@ std::set<int> finished_steps(const std::string& out, const tp::Episode& ep, cons
         if (!done.insert(id.step).second) tp::fail("--resume: ", where, ": step ", id.step, " appears twice");
     }
     if (f.truncated_last_line) {
-        std::ifstream in(out, std::ios::binary);
-        std::stringstream ss;
-        ss << in.rdbuf();
-        const std::string text = ss.str();
+        const std::string text = tp::read_text_file(out, "results file");
         const size_t keep = text.rfind('\n') == std::string::npos ? 0 : text.rfind('\n') + 1;
-        in.close();
         fs::resize_file(out, keep);
         std::fprintf(stderr, "thinkproprio replay: %s: dropped an incomplete last line (interrupted write)\n", out.c_str());
     }
