@@ -1,5 +1,7 @@
 #include "shield/collide.h"
 
+#include <algorithm>
+
 #include <ccd/ccd.h>
 
 namespace tp::shield {
@@ -31,6 +33,10 @@ bool intersects(const ConvexSet& obstacle, const ConvexSet& tool) {
     return ccdMPRIntersect(&obstacle, &tool, &ccd) == 1;
 }
 
+double separating_distance(const ConvexSet& obstacle, const ConvexSet& tool, Vec3 d) {
+    return dot(obstacle.support(d), d) - dot(tool.support(-d), d);
+}
+
 bool penetration(const ConvexSet& obstacle, const ConvexSet& tool, Contact* contact) {
     static const ccd_t ccd = make_ccd();
     ccd_real_t depth = 0;
@@ -39,6 +45,22 @@ bool penetration(const ConvexSet& obstacle, const ConvexSet& tool, Contact* cont
     contact->depth = depth;
     contact->direction = {dir.v[0], dir.v[1], dir.v[2]};
     contact->position = {pos.v[0], pos.v[1], pos.v[2]};
+    // MPR searches along the line between the two centres, so when that line is not the way out (centres that
+    // coincide, a tool deep in a thin wall) its depth can be far too large. Any unit d gives a separating move of
+    // separating_distance(d); try the axes of both shapes and of the world and keep the shortest.
+    const Mat3* frames[3] = {&obstacle.to.rotation, &tool.to.rotation, nullptr};
+    for (const Mat3* r : frames)
+        for (int k = 0; k < 3; ++k)
+            for (double sign : {1.0, -1.0}) {
+                Vec3 d;
+                d[k] = sign;
+                if (r) d = *r * d;
+                const double h = std::max(0.0, separating_distance(obstacle, tool, d));
+                if (h < contact->depth || (contact->depth == 0 && norm(contact->direction) == 0 && h == 0)) {
+                    contact->depth = h;
+                    contact->direction = d;
+                }
+            }
     return true;
 }
 

@@ -29,6 +29,11 @@ inline Vec3 operator*(const Mat3& r, Vec3 v) {
     return {r.m[0][0] * v.x + r.m[0][1] * v.y + r.m[0][2] * v.z, r.m[1][0] * v.x + r.m[1][1] * v.y + r.m[1][2] * v.z,
             r.m[2][0] * v.x + r.m[2][1] * v.y + r.m[2][2] * v.z};
 }
+// r^T v without forming the transpose.
+inline Vec3 transpose_mul(const Mat3& r, Vec3 v) {
+    return {r.m[0][0] * v.x + r.m[1][0] * v.y + r.m[2][0] * v.z, r.m[0][1] * v.x + r.m[1][1] * v.y + r.m[2][1] * v.z,
+            r.m[0][2] * v.x + r.m[1][2] * v.y + r.m[2][2] * v.z};
+}
 Mat3 operator*(const Mat3& a, const Mat3& b);
 Mat3 transpose(const Mat3& r);
 

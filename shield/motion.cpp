@@ -20,10 +20,10 @@ ActionFrame parse_frame(const std::string& s, const std::string& what) {
 
 void MotionParams::validate(const std::string& source, int n_proprio, int action_dim) const {
     auto index_ok = [&](const char* field, int k, int v, int limit, const char* of) {
+        if (v >= -1 && (limit <= 0 || v < limit)) return;  // (checked on every chunk: no strings unless it fails)
         const std::string name = std::string(field) + (k >= 0 ? "[" + std::to_string(k) + "]" : "");
         if (v < -1) fail(source, ": ", name, " = ", v, " is not an index (>= 0, or -1 for none)");
-        if (limit > 0 && v >= limit)
-            fail(source, ": ", name, " = ", v, " is out of range for ", of, " of length ", limit);
+        fail(source, ": ", name, " = ", v, " is out of range for ", of, " of length ", limit);
     };
     for (int k = 0; k < 3; ++k) {
         if (position_index[k] < 0) fail(source, ": position_index[", k, "] = ", position_index[k], " must be >= 0");
@@ -159,6 +159,7 @@ PosePath integrate_chunk(const MotionParams& m, const double* proprio, int n_pro
         return v;
     };
     PosePath path;
+    path.poses.reserve(n_steps);
     Vec3 euler;
     for (int k = 0; k < 3; ++k) {
         path.start.position[k] = state(m.position_index[k]);

@@ -106,7 +106,7 @@ Vec3 Shape::center() const {
 namespace {
 Vec3 placed_support(const Shape& s, const Pose& p, Vec3 d) {
     // Support in the local frame along R^T d, mapped back: the support of R S + t along d.
-    return p.rotation * s.support(transpose(p.rotation) * d) + p.position;
+    return p.rotation * s.support(transpose_mul(p.rotation, d)) + p.position;
 }
 }  // namespace
 

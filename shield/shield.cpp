@@ -72,10 +72,11 @@ double sweep_margin(const ShieldParams& p, const Pose& from, const Pose& to) {
 
 ChunkVerdict check_chunk(const Scene& scene, const ShieldParams& p, const double* proprio, int n_proprio,
                          const float* actions, int n_steps, int action_dim) {
-    p.validate("shield parameters");
+    p.validate("parameters");  // (cheap: builds no strings unless it fails)
     const PosePath path = integrate_chunk(p.motion, proprio, n_proprio, actions, n_steps, action_dim);
     ChunkVerdict v;
     v.start = path.start;
+    v.steps.reserve(n_steps);
     Pose prev = tool_pose(path.start, p.tool_offset);
     for (int t = 0; t < n_steps; ++t) {
         StepVerdict s;
@@ -96,6 +97,7 @@ ChunkVerdict check_chunk(const Scene& scene, const ShieldParams& p, const double
             const Obstacle& ob = scene.obstacles[i];
             if (!overlaps(box, ob.aabb)) continue;
             const ConvexSet obstacle = ob.set();
+            ++v.n_narrow_phase;
             Contact swept_contact, pose_contact;
             if (p.check_swept && !penetration(obstacle, sweep, &swept_contact)) continue;  // the whole step is clear
             const bool hit_pose = penetration(obstacle, at, &pose_contact);

@@ -47,6 +47,7 @@ struct ChunkVerdict {
     Pose start;
     std::vector<StepVerdict> steps;
     int first_unsafe = -1;  // -1: all safe
+    int n_narrow_phase = 0;  // obstacle tests that got past the bounding boxes to MPR (for the benchmark)
     bool safe() const { return first_unsafe < 0; }
 };
 

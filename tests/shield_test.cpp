@@ -66,6 +66,7 @@ TEST(Shield, TouchingBoxesCollideWithZeroDepth) {
     EXPECT_TRUE(v.steps[0].collision);
     EXPECT_EQ(v.steps[0].obstacle, 0);
     EXPECT_NEAR(v.steps[0].contact.depth, 0.0, 1e-12);
+    EXPECT_NEAR(v.steps[0].contact.direction.x, 1.0, 1e-12);  // the face normal that separates them
 }
 
 TEST(Shield, OverlappingBoxesDepthAndDirection) {
@@ -121,6 +122,19 @@ TEST(Shield, MprDepthNeverUnderstatesTheTrueDepth) {
     }
     EXPECT_GT(n_hits, 300);
     EXPECT_GT(n_exact, n_hits / 2);
+}
+
+TEST(Shield, DepthInsideAThinWallIsTheWayOut) {
+    // A sphere r = 5 cm centred in a 1 mm wall: the two centres coincide, so MPR's own search direction is
+    // arbitrary (it reported 0.71 m here); the axis candidates give the true depth 0.05 + 0.0005 along x.
+    Scene s = scene_of(R"({"obstacles": [{"name": "wall", "type": "box", "size": [0.001, 1, 1], "position": [0.1, 0, 0.5]}]})");
+    ChunkVerdict v = check(s, with_tool(Shape::sphere(0.05)), proprio_at({0.1, 0, 0.5}), kStill);
+    ASSERT_TRUE(v.steps[0].collision);
+    EXPECT_NEAR(v.steps[0].contact.depth, 0.0505, 1e-12);
+    EXPECT_NEAR(std::fabs(v.steps[0].contact.direction.x), 1.0, 1e-12);
+    // Moving by depth along direction leaves them touching, not overlapping.
+    const Vec3 out = v.steps[0].contact.depth * v.steps[0].contact.direction;
+    EXPECT_FALSE(check(s, with_tool(Shape::sphere(0.05)), proprio_at(Vec3{0.1, 0, 0.5} + 1.000001 * out), kStill).steps[0].collision);
 }
 
 TEST(Shield, CapsulePassesJustBesideCylinder) {
