@@ -24,6 +24,7 @@
 #include "formats/checkpoint.h"
 #include "formats/gguf.h"
 #include "runtime/tokenizer.h"
+#include "shield/motion.h"
 
 namespace tp {
 
@@ -352,6 +353,13 @@ ConvertReport convert_checkpoint(const ConvertOptions& opt, std::FILE* log) {
     }
     cfg.validate(rep.config_source);
     say("mode: %s\n", cfg.flower_mode ? "FLOWER (no selector tensors)" : "ThinkProprio (selector + proprio tokens)");
+    // The safety shield's motion model (docs/shield.md), stored as thinkproprio.motion.*: CALVIN's unless --motion.
+    const shield::MotionParams motion = opt.motion_path.empty() ? shield::MotionParams{} : shield::load_motion_json(opt.motion_path);
+    if (!opt.motion_path.empty())
+        motion.validate("motion model " + opt.motion_path, cfg.flower_mode ? 0 : cfg.d_q, cfg.action_dim);
+    else if (!cfg.flower_mode && cfg.d_q != 15)
+        warn("motion model: CALVIN's defaults (15-D robot_obs layout) stored for a d_q = " + std::to_string(cfg.d_q) +
+             " model; give --motion FILE.json with this robot's layout");
 
     // ---- 4. names and shapes ----
     NameTable table(cfg);
@@ -523,6 +531,7 @@ ConvertReport convert_checkpoint(const ConvertOptions& opt, std::FILE* log) {
     w.set("general.quantization_version", GGUFValue::u32(2));
     w.set("general.file_type", GGUFValue::u32(file_type_of(opt.type)));
     cfg.write_gguf(w);
+    shield::write_motion_gguf(w, motion);
     w.set("thinkproprio.prompt_template", GGUFValue::str(kPromptTemplate));
     w.set("thinkproprio.flow_token_id", GGUFValue::u32(static_cast<uint32_t>(flow_id)));
     w.set("thinkproprio.source", GGUFValue::str(file + " (" + ck->format + (opt.ema ? ", EMA weights" : "") + ")"));

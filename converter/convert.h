@@ -33,6 +33,7 @@ struct ConvertOptions {
     std::string stats_path;      // --stats
     std::string tokenizer_path;  // --tokenizer (default: tokenizer.json beside the checkpoint)
     std::string map_path;        // --map
+    std::string motion_path;     // --motion: the safety shield's motion model JSON (default: CALVIN's, docs/shield.md)
     bool ema = false;            // use the EMA weights
     bool allow_unknown = false;  // unknown source keys: warn and drop instead of failing
     // PyTorch pickles naming a global outside the allow-list: keep them inert and drop what they build (with a

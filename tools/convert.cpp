@@ -33,6 +33,9 @@ int run_convert(int argc, char** argv) {
     app.add_option("--tokenizer", opt.tokenizer_path,
                    "Florence-2 tokenizer.json (default: tokenizer.json beside the checkpoint)");
     app.add_option("--map", opt.map_path, "extra renames, one 'old_name new_name' per line, applied first");
+    app.add_option("--motion", opt.motion_path,
+                   "the safety shield's motion model JSON (proprio indices of the tool pose, action scales, frame; "
+                   "default: CALVIN's; docs/shield.md)")->check(CLI::ExistingFile);
     app.add_flag("--ema", opt.ema, "use callbacks.EMA.ema_weights instead of the state dict (Lightning .ckpt)");
     app.add_flag("--allow-unknown", opt.allow_unknown,
                  "drop (with a warning) source tensors the name table does not know, instead of failing");

@@ -16,6 +16,7 @@
 #include "runtime/policy.h"
 #include "tools/command.h"
 #include "tools/observation_args.h"
+#include "tools/shield_cli.h"
 
 namespace {
 
@@ -79,11 +80,19 @@ int run_main(int argc, char** argv) {
                    "on the mapped weights); timings are those of the last run")->check(CLI::Range(1, 10000));
     app.add_flag("--json", json, "print one JSON object");
     app.add_option("--dump", dump_dir, "write .npy files of the intermediates into this folder");
+    tp_cli::ShieldCli shield;  // --scene S.json [--shield-policy P]: check the chunk (docs/shield.md)
+    shield.add_options(app, "--shield-policy", false);
     tp_cli::parse_or_exit(app, static_cast<int>(cargs.size()), cargs.data());
     if (!tp_cli::parse_observation_args(app, obs_args)) return 2;
 
     auto model = tp::Model::load(model_path);
     const tp::ModelConfig& c = model->config();
+    if (shield.enabled()) {
+        if (!model->has_selector())
+            tp::fail("--scene: the shield starts from the robot state in --proprio, which a FLOWER-mode model does "
+                     "not take; check the chunk with thinkproprio check-path instead");
+        shield.load(&model->gguf());
+    }
     auto loaded = tp_cli::load_observation(obs_args, *model);
     const tp::Observation& obs = loaded->obs;
     tp::PolicyOptions opt;
@@ -101,8 +110,12 @@ int run_main(int argc, char** argv) {
     if (!dump_dir.empty()) dump_intermediates(dump_dir, r, c);
 
     const int T = c.act_window, A = c.action_dim;
+    tp_cli::ShieldCli::Outcome guard;
+    if (shield.enabled()) guard = shield.check(obs_args.proprio, r.actions, T, A);
     if (json) {
-        std::printf("%s\n", tp::policy_result_json(r, c).dump().c_str());
+        nlohmann::json j = tp::policy_result_json(r, c);
+        if (shield.enabled()) j["shield"] = guard.json;
+        std::printf("%s\n", j.dump().c_str());
         return 0;
     }
     std::printf("action chunk (%d x %d, clamped to [-1, 1]):\n  step", T, A);
@@ -129,6 +142,7 @@ int run_main(int argc, char** argv) {
     if (repeat > 1)
         std::printf("repeat %d: first step %.1f ms, mean of the other %d steps %.1f ms\n", repeat, first_ms, repeat - 1,
                     (sum_ms - first_ms) / (repeat - 1));
+    if (shield.enabled()) std::printf("%s\n", guard.line.c_str());
     return 0;
 }
 
