@@ -26,7 +26,8 @@ typedef enum {
     TP_OK = 0,
     TP_ERR_INVALID_ARGUMENT = 1, /* a null pointer, a wrong buffer length, a bad parameter */
     TP_ERR_MODEL = 2,            /* the model file is missing, corrupt or inconsistent */
-    TP_ERR_INPUT = 3,            /* a bad observation: image size / channels, proprio length, NaN or Inf */
+    TP_ERR_INPUT = 3,            /* a bad observation (image size / channels, proprio length, NaN or Inf), scene
+                                    file or action chunk */
     TP_ERR_INTERNAL = 4          /* anything else (out of memory, ...) */
 } tp_status;
 
@@ -87,8 +88,94 @@ tp_status tp_predict_batch(tp_context* context, const tp_observation* observatio
  * Writes up to capacity indices and returns the total count in *n_kept. */
 tp_status tp_last_kept_tokens(const tp_context* context, int* indices, int capacity, int* n_kept);
 
-/* The last error of the context, or (context NULL) of the calling thread's last tp_model_load / tp_context_new. */
+/* The last error of the context, or (context NULL) of the calling thread's last call that takes no context
+ * (tp_model_load, tp_context_new, the tp_scene_* and tp_check_chunk functions). */
 const char* tp_last_error(const tp_context* context);
+
+/* ---- Safety shield (docs/shield.md) ----------------------------------------------------------------------------
+ * Collision-checks an action chunk before a robot executes it: the chunk is integrated from the robot state into
+ * tool poses, and each pose and the volume swept between consecutive poses is checked against a scene (workspace box
+ * and named convex obstacles) with libccd.
+ *
+ *   tp_scene* scene;
+ *   if (tp_scene_load("cell.json", &scene) != TP_OK) puts(tp_last_error(NULL));
+ *   tp_shield_params sp = tp_shield_default_params();
+ *   tp_model_shield_params(model, &sp);   (optional: the motion model stored in the model's metadata)
+ *   sp.policy = TP_SHIELD_TRUNCATE;
+ *   tp_shield_result res;
+ *   tp_check_chunk(scene, proprio, 15, actions, 70, sp, &res);   (actions rewritten by truncate / stop)
+ *   if (!res.safe) printf("unsafe from step %d\n", res.first_unsafe_step);
+ *   tp_scene_free(scene);
+ *
+ * Scenes are read-only after loading and may be shared between threads. Errors: the calling thread's
+ * tp_last_error(NULL). */
+typedef struct tp_scene tp_scene;
+
+/* Loads and checks a scene JSON file. TP_ERR_INPUT for a missing or bad file (the message names the file, the
+ * obstacle and the field); *out_scene is then NULL. */
+tp_status tp_scene_load(const char* path, tp_scene** out_scene);
+void tp_scene_free(tp_scene* scene);
+int tp_scene_n_obstacles(const tp_scene* scene);
+const char* tp_scene_obstacle_name(const tp_scene* scene, int index); /* NULL when out of range */
+
+typedef enum { TP_SHIELD_REPORT = 0, TP_SHIELD_TRUNCATE = 1, TP_SHIELD_STOP = 2 } tp_shield_policy;
+typedef enum { TP_FRAME_WORLD = 0, TP_FRAME_TOOL = 1 } tp_action_frame;
+typedef enum { TP_TOOL_SPHERE = 0, TP_TOOL_BOX = 1, TP_TOOL_CAPSULE = 2 } tp_tool_shape;
+
+typedef struct {
+    /* motion model (defaults: CALVIN's) */
+    int position_index[3];     /* proprio indices of the tool position (m) */
+    int orientation_index[3];  /* proprio indices of its Euler angles (rad); all -1: identity */
+    double translation_scale;  /* metres per unit of action[0:3] (0.02) */
+    double rotation_scale;     /* radians per unit of action[3:6] (0.05) */
+    tp_action_frame frame;     /* TP_FRAME_WORLD: CALVIN (Euler angles added) */
+    int action_dim;            /* columns per action row (7) */
+    int gripper_action_index;  /* action column of the gripper command (6); -1: none */
+    int gripper_state_index;   /* proprio index of the current gripper command (14), held by truncate / stop; -1 */
+    /* tool, in the tool frame */
+    tp_tool_shape tool_shape;  /* TP_TOOL_SPHERE */
+    double tool_size[3];       /* sphere: [0] radius (0.05); box: full edge lengths; capsule: [0] radius, [1] length
+                                  between the cap centres (along tool z) */
+    double tool_offset[3];     /* centre of the tool shape (0, 0, 0) */
+    double clearance;          /* grow the tool by this many metres (0) */
+    int check_swept;           /* 1: also check the volume swept between poses (1) */
+    tp_shield_policy policy;   /* TP_SHIELD_REPORT */
+} tp_shield_params;
+tp_shield_params tp_shield_default_params(void);
+/* Replaces the motion-model fields of *params with the model's (metadata thinkproprio.motion.*; a model converted
+ * before the shield existed leaves the defaults). */
+tp_status tp_model_shield_params(const tp_model* model, tp_shield_params* params);
+
+#define TP_SHIELD_MAX_STEPS 64
+#define TP_STEP_COLLISION 1         /* the tool, or its sweep into this pose, meets an obstacle */
+#define TP_STEP_SWEPT_ONLY 2        /* ... only the sweep does */
+#define TP_STEP_OUTSIDE_WORKSPACE 4 /* the tool (or its sweep) leaves the workspace box */
+
+typedef struct {
+    int flags;               /* TP_STEP_* bits; 0: safe */
+    int obstacle;            /* index of the deepest obstacle met (tp_scene_obstacle_name), -1 when none */
+    int n_obstacles;         /* how many are met */
+    double depth;            /* MPR penetration depth (m) */
+    double direction[3];     /* moving the tool by depth along this unit vector separates it */
+    double workspace_excess; /* how far outside the workspace (m), 0 inside */
+    double position[3];      /* TCP pose after the step */
+    double orientation[3];   /* as Euler angles (docs/shield.md) */
+} tp_shield_step;
+
+typedef struct {
+    int n_steps;
+    int safe;              /* 1: no step unsafe */
+    int first_unsafe_step; /* -1 when safe */
+    int modified;          /* 1: the policy rewrote the chunk */
+    tp_shield_step steps[TP_SHIELD_MAX_STEPS];
+} tp_shield_result;
+
+/* Checks one chunk: n_actions = n_steps * params.action_dim floats, 1 <= n_steps <= TP_SHIELD_MAX_STEPS. With
+ * truncate / stop an unsafe chunk is rewritten in place (docs/shield.md section 4); report never changes it.
+ * TP_ERR_INVALID_ARGUMENT: NULL pointers, bad params, wrong n_actions; TP_ERR_INPUT: NaN / Inf in proprio or
+ * actions, an index outside proprio. */
+tp_status tp_check_chunk(const tp_scene* scene, const double* proprio, int n_proprio, float* actions,
+                         size_t n_actions, tp_shield_params params, tp_shield_result* result);
 
 #ifdef __cplusplus
 }

@@ -8,6 +8,7 @@
 #include <string>
 
 #include "base/error.h"
+#include "runtime/capi_internal.h"
 #include "runtime/model.h"
 #include "runtime/policy.h"
 #include "thinkproprio.h"
@@ -39,12 +40,19 @@ void log_message(int level, const std::string& msg) {
         std::fprintf(stderr, "thinkproprio: %s\n", msg.c_str());
 }
 
-tp_status set_error(std::string* slot, tp_status s, const std::string& msg) {
+}  // namespace
+
+// Shared with the other C API files (runtime/capi_internal.h).
+tp_status tp_capi::set_error(std::string* slot, tp_status s, const std::string& msg) {
     if (slot) *slot = msg;
     g_thread_error = msg;
     log_message(2, msg);
     return s;
 }
+const tp::Model* tp_capi::model_of(const tp_model* m) { return m ? m->model.get() : nullptr; }
+using tp_capi::set_error;
+
+namespace {
 
 // Converts one C observation, rejecting what the runtime would otherwise misread.
 tp_status to_observation(const tp_context* ctx, const tp_observation* in, tp::Observation& out, std::string* err) {
