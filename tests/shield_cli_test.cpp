@@ -138,6 +138,20 @@ TEST(CheckPathCli, NegativeFirstProprioValue) {
     EXPECT_EQ(json::parse(r.out)["safe"], true);  // ends at x = -0.1 + 0.01, short of the wall
 }
 
+TEST(BenchShieldCli, RunsAndEveryNearObstacleReachesTheNarrowPhase) {
+    // A smoke test of the generator and the output (timings are not checked: benchmarks are tools).
+    auto r = tp_test::run(tp_test::cli() + " bench-shield --obstacles 1,5 --repeat 2 --rounds 1 --json");
+    ASSERT_EQ(r.exit_code, 0) << r.err;
+    json j = json::parse(r.out);
+    ASSERT_EQ(j["results"].size(), 4u);
+    for (const auto& row : j["results"]) {
+        if (row["layout"] == "near") {
+            EXPECT_GE(row["narrow_phase_tests"].get<int>(), row["obstacles"].get<int>());
+        }
+        EXPECT_GT(row["us_per_chunk_min"].get<double>(), 0.0);
+    }
+}
+
 // ---- with a model ----------------------------------------------------------------------------------------------
 
 struct Model {

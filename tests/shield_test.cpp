@@ -549,6 +549,18 @@ TEST(ShieldScene, StringsMayContainTheWordsNaNAndInfinity) {
     EXPECT_EQ(s.obstacles[0].name, "NaN");
 }
 
+TEST(ShieldScene, TheDocumentedExampleLoads) {
+    // docs/shield.md section 5: the first ```json block is a complete scene file.
+    const std::string doc = tp_test::read_file(tp_test::source_dir() + "/docs/shield.md");
+    const size_t b = doc.find("```json\n"), e = doc.find("```", b + 8);
+    ASSERT_NE(b, std::string::npos);
+    Scene s = parse_scene(doc.substr(b + 8, e - b - 8), "docs/shield.md");
+    EXPECT_TRUE(s.has_workspace);
+    ASSERT_EQ(s.obstacles.size(), 5u);
+    EXPECT_EQ(s.obstacles[4].name, "fixture");
+    EXPECT_EQ(s.obstacles[4].shape.type, ShapeType::ConvexHull);
+}
+
 TEST(ShieldScene, MissingFileIsAnError) {
     expect_error([] { load_scene("/nonexistent/scene.json"); }, {"/nonexistent/scene.json", "cannot open"});
 }
