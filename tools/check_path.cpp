@@ -11,6 +11,7 @@
 #include "formats/text_file.h"
 #include "shield/geometry.h"
 #include "tools/command.h"
+#include "tools/observation_args.h"
 #include "tools/shield_cli.h"
 
 namespace {
@@ -54,21 +55,27 @@ std::vector<float> load_chunk(const std::string& path, int* n_steps, int* action
 void print_vec(const tp::shield::Vec3& v) { std::printf("%+8.4f %+8.4f %+8.4f", v.x, v.y, v.z); }
 
 int check_path_main(int argc, char** argv) {
+    std::vector<std::string> args = tp_cli::join_proprio_argument(argc, argv);
+    std::vector<char*> cargs;
+    for (auto& a : args) cargs.push_back(a.data());
+
     CLI::App app("Check one action chunk with the safety shield: integrate it from the robot state into tool poses "
                  "and collision-check every pose and the volume swept between them (docs/shield.md).",
                  "thinkproprio check-path");
     std::string actions_path, model_path;
-    std::vector<double> proprio;
+    tp_cli::ObservationArgs state;  // only --proprio: parsed as run parses it
     bool json = false;
     tp_cli::ShieldCli shield;
-    app.add_option("--proprio", proprio, "robot state, comma-separated (negatives allowed)")->delimiter(',')->required();
+    app.add_option("--proprio", state.proprio_text, "robot state, comma-separated (negatives allowed)")->required();
     app.add_option("--actions", actions_path, "the chunk: CHUNK.json (the actions array of run --json, or its whole "
                    "output) or CHUNK.npy (n_steps x action_dim)")->required()->check(CLI::ExistingFile);
     app.add_option("--model", model_path, "read the motion model from this GGUF's metadata (thinkproprio.motion.*)")
         ->check(CLI::ExistingFile);
     app.add_flag("--json", json, "print one JSON object (the shield object of run --json)");
     shield.add_options(app, "--policy", true);
-    tp_cli::parse_or_exit(app, argc, argv);
+    tp_cli::parse_or_exit(app, static_cast<int>(cargs.size()), cargs.data());
+    if (!tp_cli::parse_observation_args(app, state)) return 2;
+    const std::vector<double>& proprio = state.proprio;
 
     std::unique_ptr<tp::GGUFReader> model;
     if (!model_path.empty()) model = std::make_unique<tp::GGUFReader>(model_path);
