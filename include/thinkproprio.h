@@ -172,8 +172,8 @@ typedef struct {
 
 /* Checks one chunk: n_actions = n_steps * params.action_dim floats, 1 <= n_steps <= TP_SHIELD_MAX_STEPS. With
  * truncate / stop an unsafe chunk is rewritten in place (docs/shield.md section 4); report never changes it.
- * TP_ERR_INVALID_ARGUMENT: NULL pointers, bad params, wrong n_actions; TP_ERR_INPUT: NaN / Inf in proprio or
- * actions, an index outside proprio. */
+ * TP_ERR_INVALID_ARGUMENT: NULL pointers, bad params (a bad enum or tool size, an index outside proprio), wrong
+ * n_actions; TP_ERR_INPUT: NaN / Inf in proprio or actions (the chunk is then left unchanged). */
 tp_status tp_check_chunk(const tp_scene* scene, const double* proprio, int n_proprio, float* actions,
                          size_t n_actions, tp_shield_params params, tp_shield_result* result);
 

@@ -550,7 +550,7 @@ TEST(ShieldScene, StringsMayContainTheWordsNaNAndInfinity) {
 }
 
 TEST(ShieldScene, TheDocumentedExampleLoads) {
-    // docs/shield.md section 5: the first ```json block is a complete scene file.
+    // docs/shield.md section 6: the first ```json block is a complete scene file.
     const std::string doc = tp_test::read_file(tp_test::source_dir() + "/docs/shield.md");
     const size_t b = doc.find("```json\n"), e = doc.find("```", b + 8);
     ASSERT_NE(b, std::string::npos);
