@@ -1,19 +1,15 @@
-// The source -> GGUF tensor name mapping of docs/gguf-layout.md, as data: one table of rules with index placeholders,
-// the historical spellings FLOWER's own loader accepts, the tensor aliases, and the patterns of keys that inference
-// never uses (dropped, and reported by group). The converter only interprets these tables.
+// The source -> GGUF tensor name mapping of docs/gguf-layout.md, as data: for each tensor of the runtime's table
+// (runtime/tensor_table.h: GGUF name, stored shape, role, required / optional and the default when absent) its
+// canonical FLOWER source spelling; the historical spellings FLOWER's own loader accepts, the tensor aliases, and the
+// patterns of keys that inference never uses (dropped, and reported by group). The converter only interprets these
+// tables.
 //
-// Pattern syntax (source and GGUF names):
+// Source pattern syntax (GGUF patterns: runtime/tensor_table.h):
 //   {s} DaViT stage, {j} block within the stage, {b} layer index (text-encoder layer or DiT block, see IndexRange)
 //   {a} the configured action space (ModelConfig::action_type, e.g. eef_delta)
 //   {w} any one name segment (no dots)      *  any rest of the name (drop patterns only, at the end)
 //
-// Shapes are symbolic, PyTorch order (outermost first), comma separated; each symbol is a function of the config and
-// the rule's indices, and names the config key it comes from (so a mismatch error can say which key is wrong):
-//   Vs = davit_dims[s]   Vin = s == 0 ? 3 : davit_dims[s-1]   Vn = patch_prenorm[s] ? Vin : Vs   K = patch_size[s]
-//   3Vs = 3*Vs   Ms = int(mlp_ratio*Vs)   Vl = davit_dims[last]   Vl/2
-//   D = text_d   F = text_ffn   R = vocab_rows   P = max_positions + pos_offset   PR = pos_embed_rows   TM = temporal_max
-//   E = dit_dim  3E 6E 9E   L = lora_dim   H = dit_mlp_hidden   hd = dit_head_dim   hd/2   Q = query_seq_len
-//   FE = freq_emb_size   A = action_dim   and integer literals.
+// Source shapes are the runtime table's stored shapes, with the two dims swapped for kTranspose rules.
 #pragma once
 #include <cstdint>
 #include <map>
@@ -21,37 +17,23 @@
 #include <vector>
 
 #include "runtime/config.h"
+#include "runtime/tensor_table.h"
 
 namespace tp {
 
-enum class TensorRole {
-    Matrix,  // 2-D weight matrix (nn.Linear layout in the file): stored as --type
-    Embed,   // the shared word embedding: stored as --embed-type
-    Vector,  // 1-D norm weights and biases: always f32
-    Conv,    // 4-D conv weights: always f32
-    Table,   // small tables (position embeddings, temporal, RoPE cos/sin, prompt_embeds): always f32
-};
-const char* role_name(TensorRole r);
+constexpr unsigned kTranspose = 1u << 8;  // source is x·W [in, out]; the file stores [out, in]
 
-enum class IndexRange { None, Stage, StageBlock, TextLayer, DitLayer };
-
-enum NameRuleFlags : unsigned {
-    kRequired = 0,
-    kOptional = 1u << 0,      // may be absent (runtime has a documented default)
-    kThinkProprio = 1u << 1,  // only in ThinkProprio mode (flower_mode false)
-    kTranspose = 1u << 2,     // source is x·W [in, out]; file stores [out, in]
-};
-
+// A rule of the runtime's tensor table joined with its canonical source spelling.
 struct NameRule {
-    const char* gguf;
-    const char* source;  // canonical FLOWER spelling
-    IndexRange range;
-    TensorRole role;
-    const char* shape;   // symbolic source shape
-    unsigned flags;
+    const TensorRule* tensor;  // the runtime's rule
+    const char* gguf;          // tensor->name
+    const char* source;        // canonical FLOWER spelling
+    IndexRange range;          // tensor->range
+    TensorRole role;           // tensor->role
+    unsigned flags;            // tensor->flags, | kTranspose when the source is stored transposed
 };
 
-// The table, in the order tensors are written to the file.
+// Every rule of the runtime's table that comes from the source (all but the kPrecomputed ones), in table order.
 const std::vector<NameRule>& name_rules();
 
 // Historical spellings (FLOWER's loader): applied in order to every source key after the --map renames.
@@ -92,7 +74,7 @@ struct ExpectedTensor {
     std::string source;  // canonical source key
     const NameRule* rule = nullptr;
     int s = -1, j = -1, b = -1;
-    std::vector<int64_t> shape;          // PyTorch order, of the SOURCE tensor
+    std::vector<int64_t> shape;          // PyTorch order, of the SOURCE tensor (the stored one, transposed back)
     std::vector<std::string> dim_from;   // per dim: which config key(s) it comes from, e.g. "davit_dims[1]"
     bool required = true;
 };

@@ -10,6 +10,7 @@
 #include "runtime/action_head.h"
 #include "runtime/model.h"
 #include "runtime/selector.h"
+#include "runtime/tensor_table.h"
 
 namespace tp {
 namespace {
@@ -28,46 +29,59 @@ void add_precomputed_tables(const ModelConfig& cfg,
                             const std::function<std::vector<float>(const std::string&)>& get_f32, GGUFWriter& w) {
     auto model = Model::partial(cfg);
     Model& m = *model;
-    std::map<std::string, std::vector<float>> store;  // keeps the f32 copies alive while the tables are computed
-    auto view = [&](const std::string& name, std::vector<int64_t> shape) {
-        std::vector<float>& v = store[name];
-        v = get_f32(name);
-        int64_t n = 1;
-        for (int64_t d : shape) n *= d;
-        if (static_cast<int64_t>(v.size()) != n)
-            fail("precompute: tensor '", name, "' has ", v.size(), " values, expected ", n);
-        Tensor t;
-        t.name = name;
-        t.type = GGMLType::F32;
-        t.shape = std::move(shape);
-        t.data = v.data();
-        return t;
-    };
-    const int A = cfg.dit_dim, F = cfg.freq_emb_size, R = cfg.lora_dim, D = cfg.text_d;
-    ActionWeights& a = m.action;
-    a.t_fc1_w = view("a.t_embd.fc1.weight", {A, F});
-    a.t_fc1_b = view("a.t_embd.fc1.bias", {A});
-    a.t_fc2_w = view("a.t_embd.fc2.weight", {A, A});
-    a.t_fc2_b = view("a.t_embd.fc2.bias", {A});
-    a.f_fc1_w = view("a.f_embd.fc1.weight", {A, F});
-    a.f_fc1_b = view("a.f_embd.fc1.bias", {A});
-    a.f_fc2_w = view("a.f_embd.fc2.weight", {A, A});
-    a.f_fc2_b = view("a.f_embd.fc2.bias", {A});
-    a.adaln_global = view("a.adaln_global.weight", {9 * A, A});
-    a.blocks.resize(cfg.dit_layers);
-    for (int b = 0; b < cfg.dit_layers; ++b) {
-        const std::string p = "a.blk." + std::to_string(b) + ".";
-        a.blocks[b].ada_down_w = view(p + "ada_down.weight", {R, A});
-        a.blocks[b].ada_down_b = view(p + "ada_down.bias", {R});
-        a.blocks[b].ada_up_w = view(p + "ada_up.weight", {6 * A, R});
-        a.blocks[b].ada_up_b = view(p + "ada_up.bias", {6 * A});
-    }
-
     // Default grid t = 1, 0.75, 0.5, 0.25 (as the Euler sampler computes it: (n - i) / n in f32)
     const int n = cfg.num_sampling_steps;
     std::vector<float> grid;
     for (int i = 0; i < n; ++i) grid.push_back(static_cast<float>(n - i) / static_cast<float>(n));
     const int T = static_cast<int>(grid.size());
+
+    // Shapes of the inputs and of the tables, from the tensor table.
+    std::map<std::string, ModelTensor> table;
+    for (ModelTensor& t : model_tensors(cfg, T)) table[t.name] = std::move(t);
+    auto shape_of = [&](const std::string& name) -> const std::vector<int64_t>& {
+        auto it = table.find(name);
+        if (it == table.end()) fail("precompute: tensor '", name, "' is not in the tensor table for this config");
+        return it->second.shape;
+    };
+    std::map<std::string, std::vector<float>> store;  // keeps the f32 copies alive while the tables are computed
+    auto view = [&](const std::string& name) {
+        std::vector<float>& v = store[name];
+        v = get_f32(name);
+        Tensor t;
+        t.name = name;
+        t.type = GGMLType::F32;
+        t.shape = shape_of(name);
+        int64_t count = 1;
+        for (int64_t d : t.shape) count *= d;
+        if (static_cast<int64_t>(v.size()) != count)
+            fail("precompute: tensor '", name, "' has ", v.size(), " values, expected ", count);
+        t.data = v.data();
+        return t;
+    };
+    // GGUF dims are ne0 first: the reverse of the table's PyTorch-order shape.
+    auto add = [&](const std::string& name, const std::vector<float>& values) {
+        const std::vector<int64_t>& shape = shape_of(name);
+        add_table(w, name, std::vector<int64_t>(shape.rbegin(), shape.rend()), values);
+    };
+    const int A = cfg.dit_dim, D = cfg.text_d;
+    ActionWeights& a = m.action;
+    a.t_fc1_w = view("a.t_embd.fc1.weight");
+    a.t_fc1_b = view("a.t_embd.fc1.bias");
+    a.t_fc2_w = view("a.t_embd.fc2.weight");
+    a.t_fc2_b = view("a.t_embd.fc2.bias");
+    a.f_fc1_w = view("a.f_embd.fc1.weight");
+    a.f_fc1_b = view("a.f_embd.fc1.bias");
+    a.f_fc2_w = view("a.f_embd.fc2.weight");
+    a.f_fc2_b = view("a.f_embd.fc2.bias");
+    a.adaln_global = view("a.adaln_global.weight");
+    a.blocks.resize(cfg.dit_layers);
+    for (int b = 0; b < cfg.dit_layers; ++b) {
+        auto name = [&](const char* pattern) { return tensor_name(pattern, -1, -1, b); };
+        a.blocks[b].ada_down_w = view(name("a.blk.{b}.ada_down.weight"));
+        a.blocks[b].ada_down_b = view(name("a.blk.{b}.ada_down.bias"));
+        a.blocks[b].ada_up_w = view(name("a.blk.{b}.ada_up.weight"));
+        a.blocks[b].ada_up_b = view(name("a.blk.{b}.ada_up.bias"));
+    }
 
     std::vector<float> freq(A);
     frequency_condition(m, freq.data(), nullptr);
@@ -84,10 +98,9 @@ void add_precomputed_tables(const ModelConfig& cfg,
     std::vector<GGUFValue> grid_values;
     for (float t : grid) grid_values.push_back(GGUFValue::f32(t));
     w.set("thinkproprio.precomputed.t_grid", GGUFValue::arr(GGUFType::FLOAT32, grid_values));
-    // GGUF dims are ne0 first: a PyTorch [rows, cols] table is {cols, rows}.
-    add_table(w, "pre.freq_cond", {A}, freq);
-    add_table(w, "pre.cond", {A, T}, cond);
-    for (int b = 0; b < cfg.dit_layers; ++b) add_table(w, "pre.blk." + std::to_string(b) + ".mod", {6 * A, T}, mods[b]);
+    add("pre.freq_cond", freq);
+    add("pre.cond", cond);
+    for (int b = 0; b < cfg.dit_layers; ++b) add(tensor_name("pre.blk.{b}.mod", -1, -1, b), mods[b]);
 
     if (!cfg.flower_mode) {
         // Normalised proprio guidance rows for every bin: rms(tok_embd[V - 1 - b]) * prop.guide_norm.
@@ -97,14 +110,14 @@ void add_precomputed_tables(const ModelConfig& cfg,
         std::vector<float> norm_w = get_f32("s.prop.guide_norm.weight");
         if (!norm_w.empty() && static_cast<int>(norm_w.size()) != D)
             fail("precompute: s.prop.guide_norm.weight has ", norm_w.size(), " values, expected ", D);
-        std::vector<float> table(static_cast<size_t>(cfg.n_bins) * D);
+        std::vector<float> prop_guide(static_cast<size_t>(cfg.n_bins) * D);
         for (int b = 0; b < cfg.n_bins; ++b) {
             const int id = cfg.vocab_V - 1 - b;
             if (id < 0 || id >= cfg.vocab_rows) fail("precompute: proprio token id ", id, " outside the vocabulary");
             selector_guide_rows(&embd[static_cast<size_t>(id) * D], 1, D, norm_w.empty() ? nullptr : norm_w.data(),
-                                1e-6, &table[static_cast<size_t>(b) * D]);
+                                1e-6, &prop_guide[static_cast<size_t>(b) * D]);
         }
-        add_table(w, "pre.prop_guide", {D, cfg.n_bins}, table);
+        add("pre.prop_guide", prop_guide);
     }
 }
 

@@ -11,6 +11,7 @@
 #include "base/error.h"
 #include "formats/atomic_file.h"
 #include "formats/ggml_types.h"
+#include "runtime/tensor_table.h"
 
 namespace tp {
 
@@ -248,30 +249,14 @@ void fill_f32(const SynthSpec& sp, const ModelConfig& c, uint64_t seed, bool ema
         case SynthInit::CopyOf:
             break;  // filled by the caller
         case SynthInit::RopeCos:
-        case SynthInit::RopeSin: {
-            const int64_t rows = sp.shape[0], half = sp.shape[1];
-            const float hd = static_cast<float>(c.dit_head_dim), theta = static_cast<float>(c.rope_theta);
-            for (int64_t i = 0; i < half; ++i) {
-                const float e = static_cast<float>(2 * i) / hd;
-                const float inv = 1.0f / std::pow(theta, e);
-                for (int64_t p = 0; p < rows; ++p) {
-                    const float a = static_cast<float>(p) * inv;
-                    dst[p * half + i] = sp.init == SynthInit::RopeCos ? std::cos(a) : std::sin(a);
-                }
-            }
-            break;
-        }
+        case SynthInit::RopeSin:
         case SynthInit::TemporalSinCos: {
-            const int64_t rows = sp.shape[0], dim = sp.shape[1];
-            const float nf = static_cast<float>(-std::log(10000.0));
-            for (int64_t i = 0; 2 * i < dim; ++i) {
-                const float den = std::exp(nf * static_cast<float>(2 * i) / static_cast<float>(dim));
-                for (int64_t p = 0; p < rows; ++p) {
-                    const float f = static_cast<float>(p) * den;
-                    dst[p * dim + 2 * i] = std::sin(f);
-                    if (2 * i + 1 < dim) dst[p * dim + 2 * i + 1] = std::cos(f);
-                }
-            }
+            // The buffers FLOWER / Florence register: the same values the loader makes when they are absent.
+            const Absent kind = sp.init == SynthInit::RopeCos   ? Absent::RopeCos
+                                : sp.init == SynthInit::RopeSin ? Absent::RopeSin
+                                                                : Absent::CosineTemporal;
+            std::vector<float> v = absent_table_values(kind, c, sp.shape);
+            std::memcpy(dst, v.data(), sizeof(float) * v.size());
             break;
         }
     }

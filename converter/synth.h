@@ -23,10 +23,8 @@
 //                             row 51289, as FLOWER's captured <Flow> embedding)
 //   embed_positions N(0, 0.1^2), image_pos_embed rows/cols N(0, 0.5^2), action_space_embedder table N(0, 1)
 //   final_logits_bias         zeros (a zero-initialised buffer in Florence-2)
-//   RoPE cos / sin            [query_seq_len, head_dim/2], float32 as FLOWER computes them:
-//                             inv_i = 1 / theta^(float(2i)/float(hd)), angle = float(p) * inv_i, cosf / sinf
-//   pos_idx_to_embed          [temporal_max, Vl]: d_i = expf(float(-ln 1e4) * float(2i) / float(Vl)),
-//                             even channel 2i = sinf(float(p) * d_i), odd channel 2i+1 = cosf(same)
+//   RoPE cos / sin            [query_seq_len, head_dim/2], and pos_idx_to_embed [temporal_max, Vl]: the values the
+//                             loader makes when they are absent (absent_table_values, runtime/tensor_table.cpp)
 #pragma once
 #include <cstdint>
 #include <string>

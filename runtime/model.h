@@ -1,6 +1,7 @@
 // The loaded model: a typed, read-only view over a memory-mapped GGUF file (weights are used in place), its
 // configuration and tokenizer. Shared by every context; all per-run buffers live in PolicyState (runtime/policy.h).
 #pragma once
+#include <list>
 #include <memory>
 #include <string>
 #include <vector>
@@ -25,7 +26,7 @@ struct DavitStage {
 
 struct VisionWeights {
     std::vector<DavitStage> stages;
-    Tensor pos_row, pos_col, temporal, proj_w, proj_norm_w, proj_norm_b;
+    Tensor pos_row, pos_col, temporal, proj_w, proj_norm_w, proj_norm_b;  // temporal: absent = made by the loader
 };
 
 struct EncoderLayerWeights {
@@ -34,19 +35,19 @@ struct EncoderLayerWeights {
 };
 
 struct TextWeights {
-    Tensor tok_embd, flow_embd, pos_embd, embd_norm_w, embd_norm_b;
+    Tensor tok_embd, flow_embd, pos_embd, embd_norm_w, embd_norm_b;  // flow_embd absent = row flow_token_id of tok_embd
     std::vector<EncoderLayerWeights> layers;
 };
 
 struct SelectorWeights {
     Tensor visual_norm, lang_guide_norm, lang_query_norm, prop_guide_norm, prop_query_norm;  // absent = weight 1
-    Tensor ctx_proj_w, ctx_proj_b;
+    Tensor ctx_proj_w, ctx_proj_b;  // ctx_proj_b absent = 0
     Tensor prop_guide_table;  // pre.prop_guide [n_bins, D]; absent = computed from tok_embd at run time
 };
 
 struct DitBlockWeights {
     Tensor norm1, norm2, norm3;
-    Tensor sa_qkv, sa_out, sa_q_norm, sa_k_norm, rope_cos, rope_sin;
+    Tensor sa_qkv, sa_out, sa_q_norm, sa_k_norm, rope_cos, rope_sin;  // rope_*: absent = made by the loader
     Tensor ca_q, ca_k, ca_v, ca_out, ca_q_norm, ca_k_norm;
     Tensor ffn_gate, ffn_up, ffn_down;
     Tensor ada_down_w, ada_down_b, ada_up_w, ada_up_b;
@@ -67,8 +68,9 @@ struct ActionWeights {
 
 class Model {
 public:
-    // Opens and validates the file: every tensor the config needs is present with the expected shape and a type
-    // the kernels support. Errors name the file and the tensor or key.
+    // Opens and validates the file against the tensor table (runtime/tensor_table.h): every required tensor is
+    // present, every present one has the table's shape and a type its role allows; absent optional tensors take the
+    // table's default. Errors name the file and the tensor or key.
     static std::unique_ptr<Model> load(const std::string& path);
 
     // A model with only a configuration and no file, whose public weight views the caller fills (the converter
@@ -94,6 +96,7 @@ private:
     std::unique_ptr<Tokenizer> tokenizer_;
     std::string prompt_template_;
     int flow_token_id_ = 51289;
+    std::list<std::vector<float>> made_tables_;  // defaults of absent optional tables (RoPE, temporal); views point here
 };
 
 }  // namespace tp

@@ -4,10 +4,17 @@
 // Text output: long arrays show their first items and the count, long strings are cut (with their byte length),
 // control characters and invalid UTF-8 are escaped. Shapes are PyTorch order (outermost first).
 //
+// A thinkproprio model is also checked against the runtime's tensor table (runtime/tensor_table.h) for the file's own
+// configuration: each tensor row shows its role ("-" when the table does not list it), and a summary names the
+// absent optional tensors with what the runtime uses instead, missing required ones and tensors the table lacks
+// (only counts with --no-tensors). Files without a readable configuration say why they were not checked.
+//
 // --json prints exactly one JSON object:
 //   {"file", "version", "alignment", "data_offset", "file_size",
 //    "metadata": {key: value, ... in file order},
-//    "tensors": [{"name", "type", "shape", "bytes", "offset"}, ...]   (left out with --no-tensors),
+//    "tensors": [{"name", "type", "shape", "bytes", "offset", "role"}, ...]   (left out with --no-tensors),
+//    "tensor_table": {"checked": bool, "why_not" (unchecked), "expected", "absent_optional": [{"name", "default"}],
+//                     "missing_required": [names], "not_in_table": [names]},
 //    "totals": {"tensors", "parameters", "bytes", "bits_per_weight"}}
 // Metadata values: integers and bools as JSON numbers / booleans (uint64 and int64 exactly), floats as numbers
 // (float32 written with the shortest digits that read back to the same float32), non-finite floats as the strings
@@ -19,6 +26,7 @@
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
+#include <map>
 #include <string>
 #include <vector>
 
@@ -26,6 +34,8 @@
 
 #include "base/error.h"
 #include "formats/gguf.h"
+#include "runtime/config.h"
+#include "runtime/tensor_table.h"
 #include "tools/command.h"
 
 namespace {
@@ -171,6 +181,56 @@ Json value_json(const GGUFValue& v) {
     return Json();
 }
 
+// The file's tensors against the runtime's tensor table for the file's configuration.
+struct TableCheck {
+    bool checked = false;
+    std::string why_not;
+    size_t expected = 0;
+    std::map<std::string, std::string> role_of;                    // file tensor -> role name
+    std::vector<std::pair<std::string, std::string>> absent_optional;  // name, what the runtime uses
+    std::vector<std::string> missing_required, not_in_table;
+};
+
+TableCheck check_tensor_table(const tp::GGUFReader& r) {
+    TableCheck out;
+    const GGUFValue* arch = r.find("general.architecture");
+    if (!arch || arch->type != GGUFType::STRING || arch->s != "thinkproprio") {
+        out.why_not = "general.architecture is not 'thinkproprio'";
+        return out;
+    }
+    tp::ModelConfig cfg;
+    int n_time_grid = 0;
+    try {
+        cfg = tp::ModelConfig::from_gguf(r);
+        cfg.validate(r.path());
+        if (const GGUFValue* g = r.find("thinkproprio.precomputed.t_grid"))
+            n_time_grid = static_cast<int>(g->array.size());
+        out.checked = true;
+        for (const tp::ModelTensor& t : tp::model_tensors(cfg, n_time_grid)) {
+            ++out.expected;
+            if (r.find_tensor(t.name)) {
+                out.role_of[t.name] = tp::role_name(t.rule->role);
+            } else if (t.required) {
+                out.missing_required.push_back(t.name);
+            } else {
+                out.absent_optional.push_back({t.name, tp::absent_text(t.rule->absent)});
+            }
+        }
+    } catch (const tp::Error& e) {
+        out.checked = false;
+        out.why_not = e.what();
+        return out;
+    }
+    for (const tp::GGUFTensorInfo& t : r.tensors())
+        if (!out.role_of.count(t.name)) out.not_in_table.push_back(t.name);
+    return out;
+}
+
+std::string role_text(const TableCheck& c, const std::string& name) {
+    auto it = c.role_of.find(name);
+    return it == c.role_of.end() ? "-" : it->second;
+}
+
 std::string shape_text(const std::vector<int64_t>& shape) {
     std::string out = "[";
     for (size_t k = 0; k < shape.size(); k++) {
@@ -197,6 +257,7 @@ int inspect_main(int argc, char** argv) {
         bytes += t.nbytes;
     }
     const double bpw = params ? static_cast<double>(bytes) * 8.0 / static_cast<double>(params) : 0.0;
+    const TableCheck table = check_tensor_table(r);
 
     if (json) {
         Json o = Json::object();
@@ -217,10 +278,24 @@ int inspect_main(int argc, char** argv) {
                 e["shape"] = t.torch_shape();
                 e["bytes"] = t.nbytes;
                 e["offset"] = t.offset;
+                e["role"] = role_text(table, t.name);
                 ts.push_back(std::move(e));
             }
             o["tensors"] = std::move(ts);
         }
+        Json tt = Json::object();
+        tt["checked"] = table.checked;
+        if (!table.checked) {
+            tt["why_not"] = table.why_not;
+        } else {
+            tt["expected"] = table.expected;
+            Json absent = Json::array();
+            for (const auto& [name, what] : table.absent_optional) absent.push_back({{"name", name}, {"default", what}});
+            tt["absent_optional"] = std::move(absent);
+            tt["missing_required"] = table.missing_required;
+            tt["not_in_table"] = table.not_in_table;
+        }
+        o["tensor_table"] = std::move(tt);
         Json tot = Json::object();
         tot["tensors"] = r.tensors().size();
         tot["parameters"] = params;
@@ -260,12 +335,27 @@ int inspect_main(int argc, char** argv) {
         }
         nw = std::min<size_t>(nw, 64);
         std::printf("tensors (%zu):\n", r.tensors().size());
-        std::printf("  %-*s  %-5s  %-*s  %12s  %12s\n", static_cast<int>(nw), "name", "type", static_cast<int>(sw),
-                    "shape", "bytes", "offset");
+        std::printf("  %-*s  %-5s  %-*s  %12s  %12s  %s\n", static_cast<int>(nw), "name", "type",
+                    static_cast<int>(sw), "shape", "bytes", "offset", "role");
         for (const tp::GGUFTensorInfo& t : r.tensors()) {
-            std::printf("  %-*s  %-5s  %-*s  %12zu  %12llu\n", static_cast<int>(nw), t.name.c_str(),
+            std::printf("  %-*s  %-5s  %-*s  %12zu  %12llu  %s\n", static_cast<int>(nw), t.name.c_str(),
                         tp::ggml_type_name(t.type), static_cast<int>(sw), shape_text(t.torch_shape()).c_str(),
-                        t.nbytes, static_cast<unsigned long long>(t.offset));
+                        t.nbytes, static_cast<unsigned long long>(t.offset), role_text(table, t.name).c_str());
+        }
+    }
+    if (!table.checked) {
+        std::printf("tensor table: not checked (%s)\n", table.why_not.c_str());
+    } else {
+        std::printf("tensor table: %zu tensors for this configuration; %zu absent optional, %zu missing required, %zu "
+                    "not in the table\n",
+                    table.expected, table.absent_optional.size(), table.missing_required.size(),
+                    table.not_in_table.size());
+        if (!no_tensors) {
+            for (const auto& [name, what] : table.absent_optional)
+                std::printf("  absent, optional: %s (the runtime uses: %s)\n", name.c_str(), what.c_str());
+            for (const std::string& name : table.missing_required)
+                std::printf("  missing, required: %s\n", name.c_str());
+            for (const std::string& name : table.not_in_table) std::printf("  not in the table: %s\n", name.c_str());
         }
     }
     std::printf("totals: %zu tensors, %llu parameters, %llu bytes, %.3f bits per weight\n", r.tensors().size(),
