@@ -10,8 +10,6 @@ endif()
 set(CMAKE_CXX_FLAGS_RELEASE "-O3")
 set(CMAKE_RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)
 
-# Where the team's shared test data lives (tokenizer, trained tiny checkpoint). Tests that need it skip when absent.
-set(TP_SHARED_DIR "${CMAKE_SOURCE_DIR}/../shared" CACHE PATH "shared/ folder with testdata")
 
 find_package(Threads REQUIRED)
 find_package(Eigen3 3.3 REQUIRED NO_MODULE)
@@ -124,7 +122,7 @@ foreach(test_src ${TP_TESTS})
   add_executable(${test_name} ${test_src} tests/test_util.cpp)
   target_link_libraries(${test_name} PRIVATE tp_core GTest::gtest GTest::gtest_main)
   target_compile_definitions(${test_name} PRIVATE
-    TP_SOURCE_DIR="${CMAKE_SOURCE_DIR}" TP_SHARED_DIR="${TP_SHARED_DIR}"
+    TP_SOURCE_DIR="${CMAKE_SOURCE_DIR}"
     TP_BINARY_DIR="${CMAKE_BINARY_DIR}" TP_CLI="$<TARGET_FILE:thinkproprio>"
     TP_EXAMPLE_PREDICT="$<TARGET_FILE:tp_example_predict>" TP_CMAKE_COMMAND="${CMAKE_COMMAND}")
   add_dependencies(${test_name} thinkproprio tp_example_predict tp_layer_check)

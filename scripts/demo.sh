@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # `make demo`: make a small synthetic model, convert it, inspect it and run the policy on the sample images in
 # tests/data/demo (rendered tabletop scenes: three blocks and a gripper, static and gripper views).
-# When the team's trained tiny checkpoint is present (../shared/testdata/trained-tiny), run that one too.
+# Then the trained tiny checkpoint committed in tests/data/trained-tiny.
 set -euo pipefail
 BUILD=${1:-build}
 CLI="$BUILD/bin/thinkproprio"
@@ -26,13 +26,11 @@ echo "== 4. run the policy: two camera images, an instruction, a 15-D robot stat
 "$CLI" run "$OUT/tiny.gguf" --static tests/data/demo/static.png --gripper tests/data/demo/gripper.png \
   --instruction "push the red block to the left" --proprio "$PROPRIO" --seed 7 --threads "$(nproc)"
 
-TRAINED=../shared/testdata/trained-tiny/thinkproprio-tiny-toy.ckpt
-if [ -f "$TRAINED" ]; then
-  echo
-  echo "== 5. the trained tiny checkpoint (torch.save, Lightning layout): its selector keeps about a third of the tokens"
-  "$CLI" convert "$TRAINED" --out "$OUT/trained-tiny.gguf" --tokenizer "$TOK" --quiet
-  "$CLI" run "$OUT/trained-tiny.gguf" --static tests/data/demo/static.png --gripper tests/data/demo/gripper.png \
-    --instruction "push the red block to the left" --proprio "$PROPRIO" --seed 7 --threads "$(nproc)"
-fi
+TRAINED=tests/data/trained-tiny/thinkproprio-tiny-toy.ckpt
+echo
+echo "== 5. the trained tiny checkpoint (torch.save, Lightning layout): its selector keeps about a third of the tokens"
+"$CLI" convert "$TRAINED" --out "$OUT/trained-tiny.gguf" --tokenizer "$TOK" --quiet
+"$CLI" run "$OUT/trained-tiny.gguf" --static tests/data/demo/static.png --gripper tests/data/demo/gripper.png \
+  --instruction "push the red block to the left" --proprio "$PROPRIO" --seed 7 --threads "$(nproc)"
 echo
 echo "demo files are in $OUT/"

@@ -69,8 +69,7 @@ TEST(Config, TinyIsTheSpecTinyColumn) {
 }
 
 TEST(Config, ParsesTheTrainedTinyConfigWithoutWarnings) {
-    std::string p = tp_test::shared_dir() + "/testdata/trained-tiny/thinkproprio-tiny-toy.ckpt.config.json";
-    if (!tp_test::file_exists(p)) GTEST_SKIP() << "no " << p;
+    const std::string p = tp_test::source_dir() + "/tests/data/trained-tiny/thinkproprio-tiny-toy.ckpt.config.json";
     json j = json::parse(tp_test::read_file(p));
     std::vector<std::string> w;
     ModelConfig c = ModelConfig::from_json(j, p, &w);

@@ -23,18 +23,8 @@ namespace fs = std::filesystem;
 
 namespace {
 
-std::string tokenizer() {
-    std::string a = tp_test::source_dir() + "/tests/data/florence2/tokenizer.json";
-    if (tp_test::file_exists(a)) return a;
-    std::string b = tp_test::shared_dir() + "/testdata/florence2/tokenizer.json";
-    if (tp_test::file_exists(b)) return b;
-    return "";
-}
-
-std::string trained_ckpt() { return tp_test::shared_dir() + "/testdata/trained-tiny/thinkproprio-tiny-toy.ckpt"; }
-
-#define NEED_TOKENIZER()                                                            \
-    if (tokenizer().empty()) GTEST_SKIP() << "no Florence-2 tokenizer.json available"
+std::string tokenizer() { return tp_test::source_dir() + "/tests/data/florence2/tokenizer.json"; }  // committed
+std::string trained_ckpt() { return tp_test::source_dir() + "/tests/data/trained-tiny/thinkproprio-tiny-toy.ckpt"; }
 
 // Inputs shared by the tests, made once.
 struct Inputs {
@@ -112,7 +102,7 @@ void check_values(const std::string& name, GGMLType t, const std::vector<float>&
                 case GGMLType::Q4_0: bound = amax * (1.0 / 8 + 1.0 / 512) + 1e-12; break;
                 default: FAIL() << "type";
             }
-            if (err > bound && bad++ < 3)
+            if (!(err <= bound) && bad++ < 3)  // a NaN in the file fails too
                 ADD_FAILURE() << name << "[" << i << "] " << ggml_type_name(t) << ": source " << x << " file " << d
                               << " error " << err << " > bound " << bound;
         }
@@ -210,7 +200,7 @@ void check_gguf(const std::string& path, const std::string& src_path, const Mode
             ss += double(v[k]) * v[k];
             double d = std::fabs(double(got[k]) - v[k]);
             es += d * d;
-            em = std::max(em, d);
+            em = tp_test::max_nan(em, d);
         }
         const double rms = std::sqrt(ss / v.size());
         EXPECT_NEAR(rmse[i], std::sqrt(es / v.size()) / rms, 1e-6 + 1e-4 * rmse[i]) << names[i];
@@ -360,7 +350,6 @@ void expect_failure(const std::string& dir, const std::string& in, const std::ve
 }  // namespace
 
 TEST(Convert, TinySafetensorsAndCkptToEveryType) {
-    NEED_TOKENIZER();
     const Inputs& in = inputs();
     std::string dir = tp_test::temp_dir("convert_types");
     for (const std::string& src : {in.st, in.ckpt}) {
@@ -385,8 +374,43 @@ TEST(Convert, TinySafetensorsAndCkptToEveryType) {
     }
 }
 
+// The converter streams tensor by tensor from the mapped input, so its peak resident memory stays below the
+// checkpoint's size; a converter that held the input or the output whole would need at least the checkpoint's size.
+// Measured by the kernel (wait4's ru_maxrss) on a checkpoint whose bulk is many small tensors (48 action blocks of
+// width 256: 249 MiB), where the ~100 MiB fixed cost (tokenizer, code) does not hide the effect; the peak RSS the
+// converter prints is checked against the same measurement.
+TEST(Convert, PeakMemoryStaysBelowTheCheckpointSize) {
+    const std::string dir = tp_test::temp_dir("convert_rss");
+    json cfg = ModelConfig::tiny().to_json();
+    cfg["name"] = "rss-check";
+    cfg["dit_dim"] = 256;
+    cfg["dit_heads"] = 4;
+    cfg["dit_head_dim"] = 64;
+    cfg["dit_layers"] = 48;
+    cfg["dit_mlp_hidden"] = 768;
+    tp_test::write_file(dir + "/deep.json", cfg.dump());
+    const std::string ck = dir + "/deep.safetensors";
+    auto r = tp_test::run(tp_test::cli() + " synth --config '" + dir + "/deep.json' --seed 3 --out '" + ck + "'");
+    ASSERT_EQ(r.exit_code, 0) << r.err;
+    const double ck_mib = static_cast<double>(fs::file_size(ck)) / 1048576.0;
+    ASSERT_GT(ck_mib, 200.0);
+    long peak_kib = 0;
+    r = tp_test::run_measured(tp_test::cli() + " convert '" + ck + "' --out '" + dir + "/deep.gguf' --type f32 " +
+                                  "--embed-type f32 --tokenizer '" + tokenizer() + "'",
+                              &peak_kib);
+    ASSERT_EQ(r.exit_code, 0) << r.err;
+    const double peak_mib = peak_kib / 1024.0;
+    std::printf("checkpoint %.1f MiB, converter peak RSS %.1f MiB (%.2f of it)\n", ck_mib, peak_mib, peak_mib / ck_mib);
+    EXPECT_LT(peak_mib, 0.8 * ck_mib);  // measured 0.62
+    const size_t at = r.out.find("peak RSS ");
+    ASSERT_NE(at, std::string::npos) << r.out;
+    const double printed = std::stod(r.out.substr(at + 9));
+    EXPECT_NEAR(printed, peak_mib, 0.05 * peak_mib + 2.0) << "the converter's own peak RSS line: " << r.out;
+    fs::remove(ck);
+    fs::remove(dir + "/deep.gguf");
+}
+
 TEST(Convert, EmbedTypeAndVerboseAndQuiet) {
-    NEED_TOKENIZER();
     std::string dir = tp_test::temp_dir("convert_embed");
     for (const char* et : {"f32", "f16", "q4_0"}) {
         std::string out = dir + "/e-" + et + ".gguf";
@@ -408,8 +432,6 @@ TEST(Convert, EmbedTypeAndVerboseAndQuiet) {
 }
 
 TEST(Convert, TrainedTinyCheckpointWrittenByTorch) {
-    NEED_TOKENIZER();
-    if (!tp_test::file_exists(trained_ckpt())) GTEST_SKIP() << "no " << trained_ckpt();
     std::string dir = tp_test::temp_dir("convert_trained");
     std::string out = dir + "/trained.gguf";
     auto r = convert(trained_ckpt(), out, "--type f16");
@@ -431,7 +453,6 @@ TEST(Convert, TrainedTinyCheckpointWrittenByTorch) {
 }
 
 TEST(Convert, FlowerCheckpointAndModeInference) {
-    NEED_TOKENIZER();
     std::string dir = tp_test::temp_dir("convert_flower");
     ModelConfig fc = ModelConfig::tiny();
     fc.flower_mode = true;
@@ -461,7 +482,6 @@ TEST(Convert, FlowerCheckpointAndModeInference) {
 }
 
 TEST(Convert, EmaWeightsByStateDictOrder) {
-    NEED_TOKENIZER();
     std::string dir = tp_test::temp_dir("convert_ema");
     auto r = convert(inputs().ckpt, dir + "/ema.gguf", "--ema --embed-type f32");
     ASSERT_EQ(r.exit_code, 0) << r.err;
@@ -479,7 +499,6 @@ TEST(Convert, EmaWeightsByStateDictOrder) {
 }
 
 TEST(Convert, HistoricalSpellingsAndMapFileGiveTheSameFile) {
-    NEED_TOKENIZER();
     std::string dir = tp_test::temp_dir("convert_map");
     auto base = convert(inputs().st, dir + "/base.gguf", "--embed-type f32");
     ASSERT_EQ(base.exit_code, 0) << base.err;
@@ -518,7 +537,6 @@ TEST(Convert, HistoricalSpellingsAndMapFileGiveTheSameFile) {
 }
 
 TEST(Convert, EmbedTokensAliasAlone) {
-    NEED_TOKENIZER();
     std::string dir = tp_test::temp_dir("convert_alias");
     Tensors t(inputs().st);
     t.erase("vlm.language_model.model.shared.weight");
@@ -532,7 +550,6 @@ TEST(Convert, EmbedTokensAliasAlone) {
 }
 
 TEST(Convert, ConfigPrecedence) {
-    NEED_TOKENIZER();
     std::string dir = tp_test::temp_dir("convert_prec");
     auto name_of = [&](const std::string& in, const std::string& extra, std::string* out_text = nullptr) {
         auto r = convert(in, dir + "/p.gguf", extra);
@@ -567,7 +584,6 @@ TEST(Convert, ConfigPrecedence) {
 }
 
 TEST(Convert, StatsFile) {
-    NEED_TOKENIZER();
     std::string dir = tp_test::temp_dir("convert_stats");
     json s = {{"proprio_mean", json::array()}, {"proprio_std", json::array()}, {"q_min", -2.5}, {"n_bins", 128}};
     for (int i = 0; i < 15; ++i) {
@@ -605,7 +621,6 @@ TEST(Convert, StatsFile) {
 }
 
 TEST(Convert, UnknownTensorIsAnErrorUnlessAllowed) {
-    NEED_TOKENIZER();
     std::string dir = tp_test::temp_dir("convert_unknown");
     Tensors t(inputs().st);
     t.list.push_back(t.list.front());
@@ -620,7 +635,6 @@ TEST(Convert, UnknownTensorIsAnErrorUnlessAllowed) {
 }
 
 TEST(Convert, UnknownPickleGlobalsAreAnErrorUnlessAllowed) {
-    NEED_TOKENIZER();
     std::string dir = tp_test::temp_dir("convert_pickle_globals");
     const std::string ck = tp_test::source_dir() + "/tests/data/torch/unknown_globals.ckpt";  // OmegaConf etc.
     auto strict = convert(ck, dir + "/x.gguf", "");
@@ -636,7 +650,6 @@ TEST(Convert, UnknownPickleGlobalsAreAnErrorUnlessAllowed) {
 }
 
 TEST(Convert, FileFormatErrors) {
-    NEED_TOKENIZER();
     std::string st = tp_test::read_file(inputs().st);
     std::string side = tp_test::read_file(inputs().st + ".config.json");
     auto case_dir = [&](const std::string& tag, const std::string& contents, const std::string& ext) {
@@ -722,7 +735,6 @@ TEST(Convert, FileFormatErrors) {
 }
 
 TEST(Convert, TensorAndConfigErrors) {
-    NEED_TOKENIZER();
     std::string side = tp_test::read_file(inputs().st + ".config.json");
     json cfg = json::parse(side);
     auto with_tensors = [&](const std::string& tag, const std::function<void(Tensors&)>& edit, bool sidecar = true) {

@@ -13,11 +13,7 @@ namespace fs = std::filesystem;
 
 namespace {
 
-std::string shipped_episodes() {
-    for (const std::string& d : {tp_test::source_dir() + "/tests/data/episodes", tp_test::shared_dir() + "/testdata/episodes"})
-        if (fs::is_directory(d + "/toy-5001")) return d;
-    return "";
-}
+std::string shipped_episodes() { return tp_test::source_dir() + "/tests/data/episodes"; }  // committed
 
 void write_png(const std::string& path, int width, int height, int seed) {
     cv::Mat m(height, width, CV_8UC3);
@@ -161,7 +157,6 @@ TEST(Episode, MissingFolderOrViewFolder) {
 
 TEST(Episode, ShippedEpisodes) {
     const std::string root = shipped_episodes();
-    if (root.empty()) GTEST_SKIP() << "no recorded episodes (tests/data/episodes or shared/testdata/episodes)";
     struct Expect {
         const char* name;
         const char* instruction;

@@ -12,6 +12,7 @@
 #include <cstring>
 #include <filesystem>
 #include <limits>
+#include <set>
 #include <string>
 #include <vector>
 
@@ -22,6 +23,7 @@
 #include <nlohmann/json.hpp>
 
 #include "base/error.h"
+#include "formats/ggml_types.h"
 #include "formats/gguf.h"
 #include "tests/test_util.h"
 
@@ -189,11 +191,8 @@ void write_everything(const std::string& path) {
 
 }  // namespace
 
-TEST(GGUFNode, HuggingFaceReaderSeesTheSameFile) {
-    const std::string dir = node_env();
-    if (dir.empty()) return;  // failure already reported
-    const std::string path = tp_test::temp_dir("gguf-node") + "/everything.gguf";
-    write_everything(path);
+// What @huggingface/gguf sees in `path` equals what our reader sees: every key, type and value, the tensor table.
+static void expect_node_sees_what_we_see(const std::string& dir, const std::string& path) {
     GGUFReader ours(path);
 
     tp_test::RunResult r = tp_test::run("node '" + dir + "/read_gguf.mjs' '" + path + "'");
@@ -241,6 +240,34 @@ TEST(GGUFNode, HuggingFaceReaderSeesTheSameFile) {
         params += t.n_elements();
     }
     EXPECT_EQ(j["parameter_count"], params);
+}
+
+TEST(GGUFNode, HuggingFaceReaderSeesTheSameFile) {
+    const std::string dir = node_env();
+    if (dir.empty()) return;  // failure already reported
+    const std::string path = tp_test::temp_dir("gguf-node") + "/everything.gguf";
+    write_everything(path);
+    expect_node_sees_what_we_see(dir, path);
+}
+
+// A real converted model (synth tiny ThinkProprio -> convert --type q4_0, so f32, f16, q8_0 embeddings and q4_0
+// matrices, the tokenizer's 51290 tokens and 50000 merges, the precomputed tables) reads the same in the library.
+TEST(GGUFNode, HuggingFaceReaderReadsAConvertedModel) {
+    const std::string dir = node_env();
+    if (dir.empty()) return;
+    const std::string tmp = tp_test::temp_dir("gguf-node-model");
+    auto r = tp_test::run(tp_test::cli() + " synth --config tiny --seed 4 --out '" + tmp + "/tiny.safetensors'");
+    ASSERT_EQ(r.exit_code, 0) << r.err;
+    r = tp_test::run(tp_test::cli() + " convert '" + tmp + "/tiny.safetensors' --out '" + tmp + "/tiny.gguf' --type q4_0" +
+                     " --quiet --tokenizer '" + tp_test::source_dir() + "/tests/data/florence2/tokenizer.json'");
+    ASSERT_EQ(r.exit_code, 0) << r.err;
+    GGUFReader ours(tmp + "/tiny.gguf");
+    std::set<GGMLType> types;
+    for (const auto& t : ours.tensors()) types.insert(t.type);
+    for (GGMLType t : {GGMLType::F32, GGMLType::F16, GGMLType::Q8_0, GGMLType::Q4_0})
+        EXPECT_TRUE(types.count(t)) << "the converted model has no " << ggml_type_name(t) << " tensor";
+    ASSERT_NE(ours.find("tokenizer.ggml.tokens"), nullptr);
+    expect_node_sees_what_we_see(dir, tmp + "/tiny.gguf");
 }
 
 // The library rejects what we reject for the same reason (a sanity check that the script reports failures).

@@ -90,24 +90,13 @@ TEST(Npy, WriteReadRoundTripAndNumpyReadsOurFiles) {
 
     expect_error([&] { tp::write_npy(dir + "/x.npy", "<f2", {1}, f.data()); }, {"x.npy", "'<f2'"});
 
-    if (tp_test::run("/usr/bin/python3 -c 'import numpy'").exit_code != 0)
-        GTEST_SKIP() << "/usr/bin/python3 cannot import numpy; skipping the numpy cross-check";
-    const std::string script = dir + "/check.py";
-    tp_test::write_file(script, R"PY(
-import sys, numpy as np
-d = sys.argv[1]
-f = np.load(d + "/f.npy"); assert f.dtype == np.float32 and f.shape == (2, 3), f
-assert f.tolist() == [[1.5, -2.0, 3.25], [0.0, -0.0, float(np.float32(1e-38))]]
-assert np.load(d + "/d.npy").tolist() == [0.1, -1e300]
-i = np.load(d + "/i.npy"); assert i.dtype == np.int64 and i.shape == (3, 1) and i.ravel().tolist() == [-3, 2 ** 60, 7]
-assert np.load(d + "/u.npy").tolist() == [9, 200]
-s = np.load(d + "/s.npy"); assert s.shape == () and s == 1.5
-assert np.load(d + "/e.npy").shape == (0, 5)
-print("NUMPY OK")
-)PY");
-    auto r = tp_test::run("/usr/bin/python3 " + script + " " + dir);
-    EXPECT_EQ(r.exit_code, 0) << r.out << r.err;
-    EXPECT_NE(r.out.find("NUMPY OK"), std::string::npos) << r.out << r.err;
+    // numpy.save writes exactly these bytes (tests/data/npy/numpy_*.npy, made by tests/reference/make_npy_fixtures.py
+    // with numpy 1.24), so numpy reads our files as its own.
+    for (const char* name : {"f", "d", "i", "u", "s", "e"}) {
+        const std::string want = tp_test::source_dir() + "/tests/data/npy/numpy_" + name + ".npy";
+        ASSERT_TRUE(tp_test::file_exists(want)) << want;
+        EXPECT_EQ(tp_test::read_file(dir + "/" + name + ".npy"), tp_test::read_file(want)) << name << ".npy";
+    }
 }
 
 TEST(Npy, MalformedFilesAreErrors) {

@@ -1,16 +1,22 @@
 // The acceptance test of the runtime: the C++ f32 path against the independent float64 PyTorch reference
 // (tests/reference/thinkproprio_ref.py, goldens in tests/data/golden/<case>/ made by make_golden.py).
-// For every case: prompt and proprio ids and the kept-token sets exactly, the selector's per-row votes exactly,
-// every intermediate within the tolerance below, and the actions within 1e-4 absolute.
+// For every case: prompt and proprio ids, the selector's per-row votes and the kept-token sets exactly; every float
+// intermediate within the tolerance the reference recorded for it in meta.json (`tolerances.<name>.max_abs`: 10x the
+// reference's own float32-vs-float64 error); the number of Euler steps as the golden files have them. Every float
+// check fails on NaN / Inf (tp_test::max_abs_diff, tp_test::within), and a test below proves it by poisoning a weight.
+// Every checkpoint is in the repository or made by `synth`: nothing here can skip.
 #include <cmath>
 #include <cstdio>
+#include <cstring>
 #include <filesystem>
 #include <fstream>
 #include <map>
+#include <set>
 
 #include <gtest/gtest.h>
 #include <nlohmann/json.hpp>
 
+#include "formats/gguf.h"
 #include "formats/npy.h"
 #include "kernels/kernels.h"
 #include "runtime/image.h"
@@ -36,74 +42,89 @@ std::vector<std::string> case_names() {
 
 json read_json(const std::string& path) {
     std::ifstream f(path);
+    if (!f) throw std::runtime_error("cannot open " + path);
     return json::parse(f);
 }
+
+json case_meta(const std::string& name) { return read_json(golden_root() + "/" + name + "/meta.json"); }
 
 std::string sha256_of(const std::string& path) {
     auto r = tp_test::run("sha256sum '" + path + "'");
     return r.out.substr(0, 64);
 }
 
-// Converts (once per process) the checkpoint a case names, at f32 so the comparison measures the runtime alone.
-// Returns "" (and a reason) when the checkpoint cannot be had here.
-std::string model_for(const json& meta, std::string& why) {
-    static std::map<std::string, std::string> cache;
-    const std::string key = meta["checkpoint"];
-    if (cache.count(key)) return cache[key];
-    const std::string dir = tp_test::temp_dir("golden-model");
-    std::string ckpt;
+// The checkpoint a case was made from: `repo:` paths are committed files, `synth:` ones are regenerated.
+std::string checkpoint_for(const json& meta, const std::string& dir) {
     const std::string src = meta["checkpoint_path"];
-    if (src.rfind("shared:", 0) == 0) {
-        ckpt = tp_test::shared_dir() + "/" + src.substr(7);
-        if (!fs::exists(ckpt)) {
-            why = "shared checkpoint not present: " + ckpt;
-            return "";
-        }
-    } else {
-        ckpt = dir + "/synth.safetensors";
-        std::string args;
-        for (const auto& a : meta["synth_args"]) {
-            std::string s = a;
-            if (s == "synth") continue;
-            args += " " + (s == "<path>" ? ckpt : s);
-        }
-        auto r = tp_test::run(tp_test::cli() + " synth" + args);
-        if (r.exit_code != 0) {
-            why = "synth failed: " + r.err;
-            return "";
-        }
+    if (src.rfind("repo:", 0) == 0) return tp_test::source_dir() + "/" + src.substr(5);
+    if (src.rfind("synth:", 0) != 0) throw std::runtime_error("unknown checkpoint_path " + src);
+    const std::string ckpt = dir + "/synth.safetensors";
+    std::string args;
+    for (const auto& a : meta["synth_args"]) {
+        std::string s = a;
+        if (s == "synth") continue;
+        args += " " + (s == "<path>" ? ckpt : s);
     }
-    const std::string want = meta["sha256"];
-    const std::string got = sha256_of(ckpt);
-    EXPECT_EQ(got, want) << ckpt << " is not the checkpoint the goldens were made from (synth output changed? "
-                         << "regenerate with tests/reference/make_golden.py)";
-    const std::string gguf = dir + "/model-f32.gguf";
-    auto r = tp_test::run(tp_test::cli() + " convert '" + ckpt + "' --out '" + gguf + "' --type f32 --embed-type f32 --quiet" +
-                          " --tokenizer '" + tp_test::source_dir() + "/tests/data/florence2/tokenizer.json'");
-    EXPECT_EQ(r.exit_code, 0) << r.err;
-    cache[key] = gguf;
+    auto r = tp_test::run(tp_test::cli() + " synth" + args);
+    if (r.exit_code != 0) throw std::runtime_error("synth" + args + " failed: " + r.err);
+    return ckpt;
+}
+
+// Converts (once per process and type) the checkpoint a case names. f32 measures the runtime alone.
+std::string model_for(const json& meta, const std::string& type = "f32") {
+    static std::map<std::string, std::string> ckpts, models;
+    const std::string key = meta["checkpoint"];
+    if (!ckpts.count(key)) {
+        const std::string ckpt = checkpoint_for(meta, tp_test::temp_dir("golden-ckpt"));
+        EXPECT_TRUE(tp_test::file_exists(ckpt)) << ckpt;
+        EXPECT_EQ(sha256_of(ckpt), meta["sha256"].get<std::string>())
+            << ckpt << " is not the checkpoint the goldens were made from (synth output changed? "
+            << "regenerate with tests/reference/make_golden.py)";
+        ckpts[key] = ckpt;
+    }
+    const std::string mkey = key + "/" + type;
+    if (models.count(mkey)) return models[mkey];
+    const std::string gguf = tp_test::temp_dir("golden-model") + "/model-" + type + ".gguf";
+    auto r = tp_test::run(tp_test::cli() + " convert '" + ckpts[key] + "' --out '" + gguf + "' --type " + type +
+                          " --embed-type " + type + " --quiet --tokenizer '" + tp_test::source_dir() +
+                          "/tests/data/florence2/tokenizer.json'");
+    if (r.exit_code != 0) throw std::runtime_error("convert failed: " + r.err);
+    models[mkey] = gguf;
     return gguf;
 }
 
-double max_abs_diff(const std::vector<float>& got, const std::vector<float>& want) {
-    double m = 0;
-    for (size_t i = 0; i < got.size(); ++i) m = std::max(m, std::fabs(double(got[i]) - double(want[i])));
-    return m;
+// What one case produced against its golden: the failures (empty = pass) and the measured differences.
+struct Report {
+    std::vector<std::string> failures;
+    std::map<std::string, double> diff;  // float array -> max abs difference (NaN if any value was not finite)
+    tp::PolicyResult result;
+    void fail(const std::string& s) { failures.push_back(s); }
+};
+
+template <typename A, typename B>
+void same(Report& rep, const std::string& what, const A& got, const B& want) {
+    if (!(got == want)) rep.fail(what + " differs from the reference");
 }
 
-double max_abs(const std::vector<float>& v) {
-    double m = 0;
-    for (float x : v) m = std::max(m, std::fabs(double(x)));
-    return m;
-}
-
-void expect_close(const std::string& dir, const std::string& name, const std::vector<float>& got, double tol) {
+void close(Report& rep, const std::string& dir, const json& meta, const std::string& name,
+           const std::vector<float>& got) {
     std::vector<int64_t> shape;
-    std::vector<float> want = tp::read_npy_f32(dir + "/" + name + ".npy", &shape);
-    ASSERT_EQ(got.size(), want.size()) << name;
-    const double d = max_abs_diff(got, want);
-    EXPECT_LE(d, tol) << name << ": max abs diff " << d << " > " << tol;
-    std::printf("  %-20s max abs diff %.2e (tolerance %.1e, max |golden| %.3g)\n", name.c_str(), d, tol, max_abs(want));
+    const std::vector<float> want = tp::read_npy_f32(dir + "/" + name + ".npy", &shape);
+    const json& t = meta["tolerances"];
+    if (!t.contains(name) || !t[name].contains("max_abs")) {
+        rep.fail(name + ": meta.json records no tolerance");
+        return;
+    }
+    const double tol = t[name]["max_abs"];
+    if (got.size() != want.size()) {
+        rep.fail(name + ": " + std::to_string(got.size()) + " values, the reference has " + std::to_string(want.size()));
+        return;
+    }
+    const double d = tp_test::max_abs_diff(got, want);
+    rep.diff[name] = d;
+    if (!tp_test::within(d, tol)) rep.fail(name + ": max abs diff " + std::to_string(d) + " > " + std::to_string(tol));
+    std::printf("  %-20s max abs diff %.2e (tolerance %.1e = %.1fx of it, max |golden| %.3g)\n", name.c_str(), d, tol,
+                tol / std::max(d, 1e-30), tp_test::max_abs(want));
 }
 
 std::vector<int> read_i64_as_int(const std::string& path) {
@@ -114,14 +135,24 @@ std::vector<int> read_i64_as_int(const std::string& path) {
     return out;
 }
 
-void check_case(const std::string& name) {
+// The reference's number of Euler steps: its velocity_step<k>.npy files, which must agree with meta.json.
+int reference_steps(const std::string& dir, const json& meta, Report& rep) {
+    int k = 0;
+    while (tp_test::file_exists(dir + "/velocity_step" + std::to_string(k) + ".npy")) ++k;
+    if (k != meta.value("num_sampling_steps", -1))
+        rep.fail("velocity_step files: " + std::to_string(k) + ", meta.json num_sampling_steps: " +
+                 std::to_string(meta.value("num_sampling_steps", -1)));
+    return k;
+}
+
+// Runs one case on a model (default: the case's checkpoint at f32) and compares everything the golden holds.
+Report run_case(const std::string& name, const std::string& gguf_override = "", bool compare_floats = true) {
     const std::string dir = golden_root() + "/" + name;
-    const json meta = read_json(dir + "/meta.json");
-    std::string why;
-    const std::string gguf = model_for(meta, why);
-    if (gguf.empty()) GTEST_SKIP() << why;  // only the shared trained checkpoint can be absent
+    const json meta = case_meta(name);
+    Report rep;
+    const std::string gguf = gguf_override.empty() ? model_for(meta) : gguf_override;
     auto model = tp::Model::load(gguf);
-    ASSERT_EQ(model->has_selector(), !meta["flower_mode"].get<bool>());
+    same(rep, "mode (selector present)", model->has_selector(), !meta["flower_mode"].get<bool>());
 
     tp::RgbImage st = tp::load_image(dir + "/static.png"), gr = tp::load_image(dir + "/gripper.png");
     std::vector<int64_t> nshape;
@@ -134,56 +165,73 @@ void check_case(const std::string& name) {
     opt.image_size = meta["image_size"];
     opt.keep_intermediates = true;
     tp::PolicyState state(*model, 2);
-    tp::PolicyResult r;
+    tp::PolicyResult& r = rep.result;
     tp::policy_predict(*model, state, obs, opt, r);
 
-    EXPECT_EQ(r.token_ids, meta["token_ids"].get<std::vector<int32_t>>());
-    EXPECT_EQ(r.n_visual_tokens, meta["n_visual_tokens"].get<int>());
-    EXPECT_EQ(r.n_encoder_tokens, meta["n_encoder_tokens"].get<int>());
+    same(rep, "token_ids", r.token_ids, meta["token_ids"].get<std::vector<int32_t>>());
+    same(rep, "n_visual_tokens", r.n_visual_tokens, meta["n_visual_tokens"].get<int>());
+    same(rep, "n_encoder_tokens", r.n_encoder_tokens, meta["n_encoder_tokens"].get<int>());
     if (model->has_selector()) {
-        EXPECT_EQ(r.proprio_ids, meta["proprio_ids"].get<std::vector<int32_t>>());
-        EXPECT_EQ(r.kept_lang, meta["kept"]["lang"].get<std::vector<int>>());
-        EXPECT_EQ(r.kept_prop, meta["kept"]["prop"].get<std::vector<int>>());
-        EXPECT_EQ(r.kept, meta["kept"]["union"].get<std::vector<int>>());
-        EXPECT_EQ(r.selector_lang_argmax, read_i64_as_int(dir + "/selector_lang_argmax.npy"));
-        EXPECT_EQ(r.selector_prop_argmax, read_i64_as_int(dir + "/selector_prop_argmax.npy"));
-        EXPECT_EQ(r.lang_only, meta["counts"]["lang_only"].get<int>());
-        EXPECT_EQ(r.prop_only, meta["counts"]["prop_only"].get<int>());
-        EXPECT_EQ(r.both, meta["counts"]["both"].get<int>());
-        expect_close(dir, "context_token", r.context_token, 1e-4);
+        same(rep, "proprio_ids", r.proprio_ids, meta["proprio_ids"].get<std::vector<int32_t>>());
+        same(rep, "kept.lang", r.kept_lang, meta["kept"]["lang"].get<std::vector<int>>());
+        same(rep, "kept.prop", r.kept_prop, meta["kept"]["prop"].get<std::vector<int>>());
+        same(rep, "kept.union", r.kept, meta["kept"]["union"].get<std::vector<int>>());
+        same(rep, "selector_lang_argmax", r.selector_lang_argmax, read_i64_as_int(dir + "/selector_lang_argmax.npy"));
+        same(rep, "selector_prop_argmax", r.selector_prop_argmax, read_i64_as_int(dir + "/selector_prop_argmax.npy"));
+        same(rep, "counts.lang_only", r.lang_only, meta["counts"]["lang_only"].get<int>());
+        same(rep, "counts.prop_only", r.prop_only, meta["counts"]["prop_only"].get<int>());
+        same(rep, "counts.both", r.both, meta["counts"]["both"].get<int>());
     }
-    std::printf("case %s (%s): %zu of %d visual tokens kept (%d of %d selector rows recomputed in double), "
-                "%d encoder tokens\n", name.c_str(), tp::isa_name(tp::active_isa()), r.kept.size(), r.n_visual_tokens,
-                r.selector_fallback_rows, model->has_selector() ? 2 * r.n_visual_tokens : 0, r.n_encoder_tokens);
-    expect_close(dir, "pixel_static", r.pixel_static, 1e-6);
-    {
-        std::vector<int64_t> s;
-        const double scale = max_abs(tp::read_npy_f32(dir + "/davit_static.npy", &s));
-        expect_close(dir, "davit_static", r.davit_static, 1e-5 * (1.0 + scale));  // relative: values reach ~240
+    std::printf("case %s (%s): %zu of %d visual tokens kept, %d encoder tokens\n", name.c_str(),
+                tp::isa_name(tp::active_isa()), r.kept.size(), r.n_visual_tokens, r.n_encoder_tokens);
+    const int steps = reference_steps(dir, meta, rep);
+    same(rep, "number of Euler steps (velocities)", static_cast<int>(r.velocities.size()), steps);
+    if (!compare_floats) {
+        const std::vector<float> want = tp::read_npy_f32(dir + "/actions.npy", &nshape);
+        rep.diff["actions"] = tp_test::max_abs_diff(r.actions, want);
+        double sum = 0;  // NaN propagates
+        for (size_t i = 0; i < want.size() && i < r.actions.size(); ++i) sum += std::fabs(double(r.actions[i]) - want[i]);
+        rep.diff["actions_mean"] = r.actions.size() == want.size() ? sum / want.size() : NAN;
+        return rep;
     }
-    expect_close(dir, "visual_tokens", r.visual_tokens, 1e-4);
-    expect_close(dir, "encoder_input", r.encoder_input, 1e-4);
-    expect_close(dir, "encoder_output", r.encoder_output, 1e-4);
-    expect_close(dir, "context", r.context, 1e-4);
-    for (size_t k = 0; k < r.velocities.size(); ++k)
-        expect_close(dir, "velocity_step" + std::to_string(k), r.velocities[k], 1e-4);
-    expect_close(dir, "actions_preclamp", r.actions_preclamp, 1e-4);
-    expect_close(dir, "actions", r.actions, 1e-4);
+    if (model->has_selector()) close(rep, dir, meta, "context_token", r.context_token);
+    if (meta.value("has_pixel_static", true)) close(rep, dir, meta, "pixel_static", r.pixel_static);
+    for (const char* n : {"davit_static", "visual_tokens", "encoder_input", "encoder_output", "context"}) {
+        const std::vector<float>* got = nullptr;
+        if (!std::strcmp(n, "davit_static")) got = &r.davit_static;
+        if (!std::strcmp(n, "visual_tokens")) got = &r.visual_tokens;
+        if (!std::strcmp(n, "encoder_input")) got = &r.encoder_input;
+        if (!std::strcmp(n, "encoder_output")) got = &r.encoder_output;
+        if (!std::strcmp(n, "context")) got = &r.context;
+        close(rep, dir, meta, n, *got);
+    }
+    for (int k = 0; k < std::min<int>(steps, r.velocities.size()); ++k)
+        close(rep, dir, meta, "velocity_step" + std::to_string(k), r.velocities[k]);
+    close(rep, dir, meta, "actions_preclamp", r.actions_preclamp);
+    close(rep, dir, meta, "actions", r.actions);
+    return rep;
+}
+
+void expect_pass(const Report& rep) {
+    for (const auto& f : rep.failures) ADD_FAILURE() << f;
 }
 
 class PolicyGolden : public ::testing::TestWithParam<std::string> {};
 
-TEST_P(PolicyGolden, MatchesReference) { check_case(GetParam()); }
+TEST_P(PolicyGolden, MatchesReference) { expect_pass(run_case(GetParam())); }
 
 // The portable and AVX2 kernels reach the same answers end to end (the dispatch picks AVX-512 on this machine).
 TEST(PolicyGoldenIsa, EveryIsaTheCpuHasMatchesReference) {
     const tp::Isa best = tp::active_isa();
     for (tp::Isa isa : {tp::Isa::Scalar, tp::Isa::AVX2, tp::Isa::AVX512}) {
-        if (!tp::isa_supported(isa)) continue;
+        if (!tp::isa_supported(isa)) {
+            std::printf("ISA %s: not supported by this CPU, not run\n", tp::isa_name(isa));
+            continue;
+        }
         SCOPED_TRACE(tp::isa_name(isa));
         tp::set_active_isa(isa);
-        check_case("synth-tiny-224-1");
-        check_case("synth-flower-112-0");
+        expect_pass(run_case("synth-tiny-224-1"));
+        expect_pass(run_case("synth-flower-112-0"));
     }
     tp::set_active_isa(best);
 }
@@ -195,10 +243,20 @@ INSTANTIATE_TEST_SUITE_P(Cases, PolicyGolden, ::testing::ValuesIn(case_names()),
                              return n;
                          });
 
+// The required cases exist and every one can run here: its checkpoint is committed or made by synth, and it has the
+// files and tolerances the comparison reads (a case that cannot run fails its own test; none can skip).
 TEST(PolicyGoldenSet, CoversTheRequiredCases) {
-    auto names = case_names();
     int trained = 0, synth224 = 0, synth112 = 0, flower = 0;
-    for (auto& n : names) {
+    for (const auto& n : case_names()) {
+        const json meta = case_meta(n);
+        const std::string src = meta["checkpoint_path"];
+        if (src.rfind("repo:", 0) == 0)
+            EXPECT_TRUE(tp_test::file_exists(tp_test::source_dir() + "/" + src.substr(5))) << n << ": " << src;
+        else
+            EXPECT_EQ(src.rfind("synth:", 0), 0u) << n << ": checkpoint_path " << src << " is neither repo: nor synth:";
+        EXPECT_GE(meta.value("num_sampling_steps", 0), 1) << n;
+        for (const char* t : {"davit_static", "visual_tokens", "encoder_output", "actions"})
+            EXPECT_TRUE(meta["tolerances"].contains(t)) << n << " has no tolerance for " << t;
         trained += n.rfind("trained-tiny", 0) == 0;
         synth224 += n.rfind("synth-tiny-224", 0) == 0;
         synth112 += n.rfind("synth-tiny-112", 0) == 0;
@@ -208,6 +266,87 @@ TEST(PolicyGoldenSet, CoversTheRequiredCases) {
     EXPECT_GE(synth224, 2);
     EXPECT_GE(synth112, 2);
     EXPECT_GE(flower, 2);
+}
+
+// The checks above cannot pass on NaN: a NaN written into one weight of the text encoder (after the vision tower and
+// the selector) makes every comparison downstream of it fail, while those upstream still pass.
+TEST(PolicyGoldenChecks, ANaNInOneStageFailsEveryCheckDownstream) {
+    EXPECT_FALSE(tp_test::within(std::nan(""), 1.0));
+    EXPECT_TRUE(std::isnan(tp_test::max_abs_diff(std::vector<float>{0, NAN}, std::vector<float>{0, 0})));
+    EXPECT_TRUE(std::isnan(tp_test::max_abs_diff(std::vector<float>{INFINITY}, std::vector<float>{INFINITY})));
+    EXPECT_TRUE(std::isnan(tp_test::max_abs_diff(std::vector<float>{1}, std::vector<float>{1, 2})));
+
+    const std::string name = "trained-tiny-224-0";
+    const std::string good = model_for(case_meta(name));
+    const std::string bad = tp_test::temp_dir("golden-nan") + "/nan.gguf";
+    fs::copy_file(good, bad);
+    {
+        tp::GGUFReader g(good);
+        const tp::GGUFTensorInfo& t = g.tensor("t.blk.0.ffn_up.weight");
+        ASSERT_EQ(t.type, tp::GGMLType::F32);
+        std::fstream f(bad, std::ios::in | std::ios::out | std::ios::binary);
+        const float nan = std::numeric_limits<float>::quiet_NaN();
+        f.seekp(static_cast<std::streamoff>(g.data_offset() + t.offset));
+        f.write(reinterpret_cast<const char*>(&nan), sizeof nan);
+    }
+    const Report rep = run_case(name, bad);
+    std::set<std::string> failed;
+    for (const auto& f : rep.failures) failed.insert(f.substr(0, f.find(':')));
+    for (const char* upstream : {"pixel_static", "davit_static", "visual_tokens", "encoder_input", "context_token"})
+        EXPECT_FALSE(failed.count(upstream)) << upstream << " is upstream of the poisoned weight";
+    for (const char* downstream : {"encoder_output", "context", "velocity_step0", "velocity_step3", "actions_preclamp",
+                                   "actions"}) {
+        EXPECT_TRUE(failed.count(downstream)) << downstream << " passed with a NaN upstream";
+        EXPECT_TRUE(std::isnan(rep.diff.at(downstream))) << downstream;
+    }
+}
+
+// Quantized models end to end against the float64 reference on the trained checkpoint's three cases (weights and
+// word embeddings both of the type): the kept set may change a little (one flipped vote changes the encoder's
+// sequence, which moves the actions far more than the weights' rounding does) and the actions move by the
+// quantization error. Bounds are about twice the worst case measured (README "Quantized models end to end"); q4_0's
+// largest single action error (1.49 of a possible 2) is not bounded, its mean error is.
+TEST(PolicyGoldenQuantized, F16Q8Q4StayWithinMeasuredBounds) {
+    struct Bound {
+        const char* type;
+        double max_action_err;   // over the cases, max |action - reference|
+        double mean_action_err;  // over the cases, the largest mean |action - reference|
+        double min_overlap;      // over the cases, min |kept ∩ ref| / |kept ∪ ref|
+    };
+    for (const Bound b : {Bound{"f16", 3e-3, 5e-4, 1.0}, Bound{"q8_0", 0.5, 0.07, 0.94},
+                          Bound{"q4_0", 2.0, 0.35, 0.7}}) {
+        double worst_err = 0, worst_mean = 0, worst_overlap = 1;
+        for (const std::string name : {"trained-tiny-224-0", "trained-tiny-224-1", "trained-tiny-224-2"}) {
+            const json meta = case_meta(name);
+            const Report rep = run_case(name, model_for(meta, b.type), /*compare_floats=*/false);
+            const std::vector<int> ref = meta["kept"]["union"].get<std::vector<int>>();
+            const std::set<int> a(rep.result.kept.begin(), rep.result.kept.end()), c(ref.begin(), ref.end());
+            std::set<int> both, any = a;
+            for (int i : c) (a.count(i) ? both : any).insert(i);
+            const double overlap = double(both.size()) / double(any.size());
+            const double err = rep.diff.at("actions"), mean = rep.diff.at("actions_mean");
+            std::printf("%s %s: action error max %.3g mean %.3g, kept overlap %.3f (%zu of %zu)\n", b.type, name.c_str(),
+                        err, mean, overlap, both.size(), any.size());
+            worst_err = tp_test::max_nan(worst_err, err);
+            worst_mean = tp_test::max_nan(worst_mean, mean);
+            worst_overlap = std::min(worst_overlap, overlap);
+            EXPECT_EQ(rep.result.token_ids, meta["token_ids"].get<std::vector<int32_t>>()) << b.type << " " << name;
+        }
+        EXPECT_TRUE(tp_test::within(worst_err, b.max_action_err)) << b.type << ": action error " << worst_err;
+        EXPECT_TRUE(tp_test::within(worst_mean, b.mean_action_err)) << b.type << ": mean action error " << worst_mean;
+        EXPECT_GE(worst_overlap, b.min_overlap) << b.type;
+    }
+}
+
+// The README's claim "actions differ from the float64 reference by at most 1.2e-5 over the cases" holds.
+TEST(PolicyGoldenSet, ActionErrorWithinTheReadmeClaim) {
+    double worst = 0;
+    for (const auto& n : case_names()) {
+        const double d = run_case(n, "", false).diff.at("actions");
+        worst = tp_test::max_nan(worst, d);
+    }
+    std::printf("largest action difference over %zu cases: %.3g\n", case_names().size(), worst);
+    EXPECT_TRUE(tp_test::within(worst, 1.2e-5)) << worst;
 }
 
 }  // namespace

@@ -88,9 +88,9 @@ TEST(Policy, BitwiseDeterministicForOneAndTwoThreads) {
     EXPECT_EQ(results[2], results[3]) << "2 threads, two runs";
     // Kernels split work so that no element's arithmetic depends on the split: 1 and 2 threads agree as well.
     EXPECT_EQ(results[0], results[2]) << "1 vs 2 threads";
-    float maxabs = 0;
-    for (float v : results[0]) maxabs = std::max(maxabs, std::fabs(v));
-    EXPECT_GT(maxabs, 0.0f);
+    const double maxabs = tp_test::max_abs(results[0]);  // NaN if any action is not finite
+    EXPECT_GT(maxabs, 0.0);
+    EXPECT_LE(maxabs, 10.0);
 }
 
 TEST(Policy, BatchEqualsSingleCalls) {
@@ -285,8 +285,9 @@ TEST(BenchCli, ReportsStagesPerThreadCount) {
 }
 
 TEST(BenchCli, ComparesWithThePyTorchReferenceInTheSameRun) {
-    if (tp_test::run("/usr/bin/python3 -c 'import torch'").exit_code != 0)
-        GTEST_SKIP() << "/usr/bin/python3 cannot import torch (Debian python3-torch): the reference timing is skipped";
+    if (!tp_test::python_has("torch"))  // python3-torch is large and not installed by install-deps.sh (also not in CI)
+        TP_SKIP_TEST(tp_test::Prereq::Optional, "bench --reference (PyTorch timing and action comparison)",
+                     "/usr/bin/python3 cannot import torch (Debian package python3-torch)");
     auto r = tp_test::run(tp_test::cli() + " bench '" + fixture().gguf + "' --threads 1 --steps 1 --warmup 0 --json" +
                           " --reference '" + fixture().dir + "/tiny.safetensors'");
     ASSERT_EQ(r.exit_code, 0) << r.err;
@@ -295,10 +296,15 @@ TEST(BenchCli, ComparesWithThePyTorchReferenceInTheSameRun) {
     EXPECT_GT(j["reference"]["results"][0]["mean_ms"]["total"].get<double>(), 0.0);
     // same inputs and noise, f32 model: the two implementations agree
     const auto& ra = j["reference"]["actions"];
-    double d = 0;
+    ASSERT_EQ(ra.size(), 10u);
+    std::vector<double> ref, ours;
     for (size_t t = 0; t < ra.size(); ++t)
-        for (size_t k = 0; k < ra[t].size(); ++k) d = std::max(d, std::fabs(ra[t][k].get<double>() - j["actions"][t * 7 + k].get<double>()));
-    EXPECT_LT(d, 1e-4);
+        for (size_t k = 0; k < ra[t].size(); ++k) {
+            ref.push_back(ra[t][k].is_number() ? ra[t][k].get<double>() : NAN);  // JSON has no NaN: null
+            ours.push_back(j["actions"][t * 7 + k].is_number() ? j["actions"][t * 7 + k].get<double>() : NAN);
+        }
+    const double d = tp_test::max_abs_diff(ours, ref);
+    EXPECT_TRUE(tp_test::within(d, 1e-4)) << d;
 }
 
 TEST(CApi, CExampleProgramRuns) {
@@ -440,6 +446,58 @@ TEST(CApi, PredictsAndReportsErrors) {
     o.proprio = in.obs.proprio.data();
     o.n_proprio = 14;
     EXPECT_EQ(tp_predict(ctx, &o, actions, 70), TP_ERR_INPUT);
+    tp_context_free(ctx);
+    tp_model_free(model);
+}
+
+// tp_predict_batch with n = 3 (different images, instructions, states and seeds, one with given noise) gives exactly
+// the three single tp_predict results; a bad observation in the batch is reported with its index.
+TEST(CApi, PredictBatchOfThreeEqualsThreeSingleCalls) {
+    tp_model* model = nullptr;
+    ASSERT_EQ(tp_model_load(fixture().gguf.c_str(), tp_model_default_params(), &model), TP_OK);
+    tp_context_params cp = tp_context_default_params();
+    cp.n_threads = 2;
+    tp_context* ctx = nullptr;
+    ASSERT_EQ(tp_context_new(model, cp, &ctx), TP_OK);
+    std::vector<Inputs> ins;
+    ins.push_back(make_inputs(224, 21));
+    ins.push_back(make_inputs(224, 22, "open the drawer"));
+    ins.push_back(make_inputs(224, 23, ""));
+    std::vector<float> noise(70);
+    for (int i = 0; i < 70; ++i) noise[i] = 0.02f * i - 0.7f;
+    std::vector<tp_observation> obs(3);
+    for (int i = 0; i < 3; ++i) {
+        tp_observation& o = obs[i];
+        o.static_view = {ins[i].a.data(), 224, 224, 3};
+        o.gripper_view = {ins[i].b.data(), 224, 224, 3};
+        o.instruction = ins[i].obs.instruction.c_str();
+        o.proprio = ins[i].obs.proprio.data();
+        o.n_proprio = 15;
+        o.seed = ins[i].obs.seed;
+    }
+    obs[1].noise = noise.data();
+    std::vector<float> batch(3 * 70, NAN);
+    EXPECT_EQ(tp_predict_batch(ctx, obs.data(), 3, batch.data(), 3 * 70 - 1), TP_ERR_INVALID_ARGUMENT);
+    ASSERT_EQ(tp_predict_batch(ctx, obs.data(), 3, batch.data(), 3 * 70), TP_OK) << tp_last_error(ctx);
+    int kept_batch[100], n_kept_batch = 0;
+    ASSERT_EQ(tp_last_kept_tokens(ctx, kept_batch, 100, &n_kept_batch), TP_OK);
+    for (int i = 0; i < 3; ++i) {
+        std::vector<float> single(70, NAN);
+        ASSERT_EQ(tp_predict(ctx, &obs[i], single.data(), 70), TP_OK) << tp_last_error(ctx);
+        EXPECT_EQ(0, std::memcmp(single.data(), &batch[i * 70], 70 * sizeof(float))) << "observation " << i;
+        EXPECT_TRUE(tp_test::within(tp_test::max_abs(single), 1.0)) << "clamped, finite actions";
+    }
+    int kept_last[100], n_kept_last = 0;  // after the loop: the single call on observation 2, the batch's last
+    ASSERT_EQ(tp_last_kept_tokens(ctx, kept_last, 100, &n_kept_last), TP_OK);
+    EXPECT_EQ(n_kept_batch, n_kept_last);
+    EXPECT_EQ(0, std::memcmp(kept_batch, kept_last, sizeof(int) * std::min(n_kept_last, 100)));
+    EXPECT_NE(0, std::memcmp(&batch[0], &batch[70], 70 * sizeof(float)));
+    std::vector<double> bad(ins[2].obs.proprio);
+    bad[3] = NAN;
+    obs[2].proprio = bad.data();
+    EXPECT_EQ(tp_predict_batch(ctx, obs.data(), 3, batch.data(), 3 * 70), TP_ERR_INPUT);
+    EXPECT_NE(std::string(tp_last_error(ctx)).find("index 3"), std::string::npos) << tp_last_error(ctx);
+    EXPECT_NE(std::string(tp_last_error(ctx)).find("observation 2"), std::string::npos) << tp_last_error(ctx);
     tp_context_free(ctx);
     tp_model_free(model);
 }

@@ -325,7 +325,9 @@ TEST(PyTorch, WriterRoundTripsThroughOurReader) {
 // The torch.load check: our file loads in torch with the right values, and torch.save of what it loaded (to a file
 // whose stem is our archive name, so the archive names agree) is byte-identical to our file.
 TEST(PyTorch, WriterOutputLoadsInTorchAndMatchesTorchSaveByteForByte) {
-    if (!python_has_torch()) GTEST_SKIP() << "/usr/bin/python3 cannot import torch (install python3-torch)";
+    if (!python_has_torch())  // python3-torch is large and not installed by install-deps.sh (also not in CI)
+        TP_SKIP_TEST(tp_test::Prereq::Optional, "the torch.load / torch.save byte-identity check",
+                     "/usr/bin/python3 cannot import torch (Debian package python3-torch)");
     const std::string dir = tp_test::temp_dir("pt-torch");
     std::vector<float> a(2 * 3 * 4 * 5);
     for (size_t i = 0; i < a.size(); ++i) a[i] = 0.25f * float(i) - 7.0f;
@@ -384,12 +386,13 @@ print("IDENTICAL" if a == b else "DIFFERENT %d vs %d bytes" % (len(a), len(b)))
     EXPECT_NE(r.out.find("IDENTICAL"), std::string::npos) << r.out << r.err;
 }
 
+// The committed trained checkpoint (torch.save by torch 1.13, Lightning layout; pruned of the 21 tensors inference
+// never reads, see tests/data/trained-tiny/README.md).
 TEST(PyTorch, TrainedTinyCheckpoint) {
-    const std::string rel = "testdata/trained-tiny/thinkproprio-tiny-toy.ckpt";
-    if (!tp_test::shared_file_exists(rel)) GTEST_SKIP() << "shared/" << rel << " not present";
-    auto ck = tp::open_checkpoint(tp_test::shared_dir() + "/" + rel);
+    const std::string path = tp_test::source_dir() + "/tests/data/trained-tiny/thinkproprio-tiny-toy.ckpt";
+    auto ck = tp::open_checkpoint(path);
     EXPECT_EQ(ck->format, "pytorch");
-    ASSERT_EQ(ck->tensors.size(), 308u);
+    ASSERT_EQ(ck->tensors.size(), 287u);
     for (const auto& t : ck->tensors) EXPECT_EQ(t.dtype, tp::DType::F32) << t.name;
     EXPECT_EQ(ck->tensors.front().name, "prompt_embeds");
     EXPECT_EQ(ck->tensors.back().name, "selector.ctx_proj.bias");
@@ -405,10 +408,8 @@ TEST(PyTorch, TrainedTinyCheckpoint) {
     ASSERT_TRUE(ck->config.has_value());
     EXPECT_EQ((*ck->config)["dit_dim"], 64);
     EXPECT_EQ((*ck->config)["davit_dims"], nlohmann::json({16, 32, 64, 128}));
-    if (tp_test::shared_file_exists(rel + ".config.json")) {
-        auto side = nlohmann::json::parse(tp_test::read_file(tp_test::shared_dir() + "/" + rel + ".config.json"));
-        EXPECT_EQ(*ck->config, side);
-    }
+    auto side = nlohmann::json::parse(tp_test::read_file(path + ".config.json"));
+    EXPECT_EQ(*ck->config, side);
 }
 
 }  // namespace

@@ -8,6 +8,7 @@
 #include "runtime/image.h"
 #include "runtime/proprio.h"
 #include "runtime/sampler.h"
+#include "tests/test_util.h"
 
 namespace {
 
@@ -132,7 +133,7 @@ TEST(Ops, GeluMatchesTheExactFormula) {
     for (size_t i = 0; i < x.size(); ++i) {
         const double exact = 0.5 * x[i] * (1.0 + std::erf(x[i] / std::sqrt(2.0)));
         const double err = std::fabs(y[i] - exact) / (1.0 + std::fabs(exact));
-        worst = std::max(worst, err);
+        worst = tp_test::max_nan(worst, err);
     }
     // Eigen's erf is within 4.2e-7 of the exact erf; GELU scales that by |x| / 2 (measured worst: 1.1e-6)
     EXPECT_LT(worst, 2e-6);

@@ -411,7 +411,7 @@ TEST(ShieldSweep, GrownHullContainsEveryIntermediatePlacement) {
             for (int j = 0; j < 20; ++j) {
                 const Vec3 d = unit();
                 const double inside = dot(placed.support(d), d);
-                worst_with = std::max(worst_with, inside - dot(grown.support(d), d));
+                worst_with = tp_test::max_nan(worst_with, inside - dot(grown.support(d), d));  // NaN fails
                 worst_without = std::max(worst_without, inside - dot(bare.support(d), d));
             }
         }

@@ -15,7 +15,7 @@ using namespace tp;
 
 namespace {
 
-std::string trained_ckpt() { return tp_test::shared_dir() + "/testdata/trained-tiny/thinkproprio-tiny-toy.ckpt"; }
+std::string trained_ckpt() { return tp_test::source_dir() + "/tests/data/trained-tiny/thinkproprio-tiny-toy.ckpt"; }
 
 std::vector<float> values(const SourceTensor& t) {
     std::vector<float> v(static_cast<size_t>(t.numel()));
@@ -86,22 +86,32 @@ TEST(Synth, CliIsDeterministicPerSeed) {
     }
 }
 
+// The trained checkpoint's full key set (its 308 keys and shapes in file order, recorded when the committed copy was
+// pruned: tests/data/trained-tiny/*.original-keys.json) is synth's layout, in the same (module registration) order;
+// the committed, pruned file holds exactly the keys not flagged as dropped.
 TEST(Synth, KeySetEqualsTheTrainedTinyCheckpoint) {
-    if (!tp_test::file_exists(trained_ckpt())) GTEST_SKIP() << "no " << trained_ckpt();
-    auto trained = open_checkpoint(trained_ckpt());
+    const auto original = nlohmann::json::parse(tp_test::read_file(trained_ckpt() + ".original-keys.json"));
+    auto pruned = open_checkpoint(trained_ckpt());
     auto ours = open_checkpoint(tiny_st());
-    ASSERT_EQ(trained->tensors.size(), 308u);
-    std::map<std::string, std::vector<int64_t>> a, b;
-    for (auto& t : trained->tensors) a[t.name] = t.shape;
-    for (auto& t : ours->tensors) b[t.name] = t.shape;
-    EXPECT_EQ(a, b);
-    // The layout lists them in the trained file's (module registration) order.
+    ASSERT_EQ(original.size(), 308u);
     std::vector<SynthSpec> layout = synth_layout(ModelConfig::tiny(), false);
-    ASSERT_EQ(layout.size(), trained->tensors.size());
+    ASSERT_EQ(layout.size(), original.size());
+    ASSERT_EQ(ours->tensors.size(), original.size());
+    size_t kept = 0;
     for (size_t i = 0; i < layout.size(); ++i) {
-        EXPECT_EQ(layout[i].name, trained->tensors[i].name) << i;
-        EXPECT_EQ(layout[i].shape, trained->tensors[i].shape) << layout[i].name;
+        const std::string name = original[i][0];
+        const auto shape = original[i][1].get<std::vector<int64_t>>();
+        EXPECT_EQ(layout[i].name, name) << i;
+        EXPECT_EQ(layout[i].shape, shape) << name;
+        EXPECT_EQ(ours->tensors[i].name, name) << i;
+        EXPECT_EQ(ours->tensors[i].shape, shape) << name;
+        if (original[i][2].get<bool>()) continue;  // dropped from the committed copy
+        ASSERT_LT(kept, pruned->tensors.size());
+        EXPECT_EQ(pruned->tensors[kept].name, name) << "pruned file, position " << kept;
+        EXPECT_EQ(pruned->tensors[kept].shape, shape) << name;
+        ++kept;
     }
+    EXPECT_EQ(kept, pruned->tensors.size());
 }
 
 TEST(Synth, FlowerVariantHasNoSelectorAndNoPromptEmbeds) {

@@ -3,7 +3,7 @@
 
   /usr/bin/python3 tests/reference/make_golden.py --cli build/bin/thinkproprio
 
-Checkpoints: (a) the trained tiny checkpoint in shared/testdata/trained-tiny, (b) `<cli> synth --config tiny --seed 7`,
+Checkpoints: (a) the trained tiny checkpoint, committed pruned in tests/data/trained-tiny, (b) `<cli> synth --config tiny --seed 7`,
 (c) `<cli> synth --config tiny --seed 11 --flower` (seed 8 was dropped: its random channel-attention weights amplify float32 rounding ~40x, so even torch float32 misses the float64 actions by 2.5e-4).  (b)/(c) are skipped with a warning when the CLI has no `synth`
 command (use --only-trained to skip them on purpose).  See tests/reference/README.md.
 """
@@ -24,8 +24,8 @@ sys.path.insert(0, HERE)
 import thinkproprio_ref as R  # noqa: E402
 import scenes  # noqa: E402
 
-TRAINED = "/work/shared/testdata/trained-tiny/thinkproprio-tiny-toy.ckpt"
-TRAINED_REL = "shared:testdata/trained-tiny/thinkproprio-tiny-toy.ckpt"
+TRAINED_REL = "repo:tests/data/trained-tiny/thinkproprio-tiny-toy.ckpt"  # every path is relative to the repository
+TRAINED = os.path.join(REPO, *TRAINED_REL[len("repo:"):].split("/"))
 
 LONG_INSTR = ("pick up the blue block from the left side of the table, carry it carefully over the red block and the "
               "pink block without touching either of them, then place it gently on top of the tall wooden shelf near "
@@ -142,6 +142,9 @@ def gen_case(outdir, name, model, model32, ck_info, size, scene_seed, instructio
         "n_visual_tokens": int(r["visual_tokens"].shape[0]),
         "n_encoder_tokens": int(r["encoder_input"].shape[0]),
         "has_pixel_static": bool(with_pixel),
+        "num_sampling_steps": len(r["velocities"]),
+        "stored_tables_vs_formula": {"n_tables": len(model.stored_tables),
+                                     "max_abs": max(model.stored_tables.values(), default=None)},
     }
     if ck_info.get("synth_cmd"):
         meta["synth_args"] = ck_info["synth_cmd"]

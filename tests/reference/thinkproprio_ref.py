@@ -5,7 +5,9 @@ Written from docs/model-spec.md (sections 1-4, 9, 10) only.  Everything is compu
 float64 (torch.float64) except the numerics pinned by spec 9.10:
   * t_embedder frequency table computed in float32 (as torch does), then used in float64;
   * the frequency embedder's whole sinusoid (input 3.0, max period 1000) in float32;
-  * RoPE cos/sin and Florence pos_idx_to_embed taken from the checkpoint buffers;
+  * RoPE cos/sin and Florence pos_idx_to_embed taken from the checkpoint buffers (computed in float32 as torch does
+    when absent); every stored table is recomputed from its formula and must agree within TABLE_TOL, so a wrong
+    table in a checkpoint (e.g. one written by our own synth) cannot hide;
   * proprio binning in double, in the written order;
   * selector argmax: lowest index on exact ties;
   * positions renumbered 0..N-1 after selection.
@@ -249,6 +251,47 @@ def softmax(x, dim=-1):
 # ---------------------------------------------------------------------------------------------
 # the model
 # ---------------------------------------------------------------------------------------------
+def temporal_table(T, C):
+    """Florence's PositionalEmbeddingCosine1D buffer pos_idx_to_embed [T, C] (spec 1.3 item 2), float32 as torch
+    computes it: even channels sin(p * exp(-ln(1e4) * 2i / C)), odd channels cos(same)."""
+    den = torch.exp(-math.log(10000) * torch.arange(0, C, 2) / C)
+    fr = torch.arange(0, T).reshape(T, 1) * den
+    pe = torch.zeros((T, C))
+    pe[:, 0::2] = torch.sin(fr)
+    pe[:, 1::2] = torch.cos(fr)
+    return pe
+
+
+def rope_tables(n_pos, hd, theta):
+    """FLOWER's self-attention RoPE buffers cos, sin [n_pos, hd/2] (spec 3.2 6a), float32 as torch computes them:
+    angle(p, i) = p * theta^(-2i / hd)."""
+    fr = float(theta) ** (-torch.arange(0, hd, 2).float() / hd)
+    ang = torch.arange(n_pos).float().unsqueeze(1) * fr.unsqueeze(0)
+    return ang.cos(), ang.sin()
+
+
+# Two float32 evaluations of the same formula differ by rounding only: torch-written tables equal torch's exactly;
+# synth's (float32 libm) differ by up to 3.8e-6 in the last rows, where the angle p * freq is largest. A wrong
+# formula (frequency, layout, sin/cos order, interleaving) is off by O(0.1) somewhere.
+TABLE_TOL = {torch.float32: 1e-5, torch.float16: 1e-3, torch.bfloat16: 8e-3}
+
+
+def check_stored_table(sd, key, computed):
+    """A buffer the checkpoint stores must be the formula's table (within TABLE_TOL in the buffer's dtype).
+    Returns the max abs difference, or None when the checkpoint has no such buffer."""
+    buf = sd.get(key)
+    if buf is None:
+        return None
+    if tuple(buf.shape) != tuple(computed.shape):
+        raise ValueError("%s has shape %s, its formula gives %s" % (key, tuple(buf.shape), tuple(computed.shape)))
+    d = (buf.double() - computed.to(buf.dtype).double()).abs()
+    m = d.max().item() if d.numel() else 0.0
+    if not m <= TABLE_TOL.get(buf.dtype, 1e-5):  # also fails on NaN
+        raise ValueError("%s differs from its formula: max abs %.3g at %s" % (
+            key, m, tuple(int(i) for i in (d == d.max()).nonzero()[0])))
+    return m
+
+
 class ThinkProprioRef:
     def __init__(self, sd, cfg, dtype=DT):
         self.cfg = cfg
@@ -262,6 +305,7 @@ class ThinkProprioRef:
         if not self.flower_mode and "selector.ctx_proj.weight" not in sd:
             raise ValueError("ThinkProprio checkpoint needs selector.ctx_proj.weight")
         self._check_shapes()
+        self._check_tables()
 
     def P(self, k):
         if k not in self.p:
@@ -367,18 +411,26 @@ class ThinkProprioRef:
                 x = self._ffn(x, cb + ".ffn")
         return x, H, W
 
+    def _check_tables(self):
+        """Recompute every stored table from its formula (spec 1.3 item 2, 3.2 step 6a) and require agreement.
+        self.stored_tables: {key: max abs difference} for the tables the checkpoint has."""
+        c = self.cfg
+        self.stored_tables = {}
+        checks = [("vlm.visual_temporal_embed.pos_idx_to_embed",
+                   temporal_table(c["temporal_max"], c["davit_dims"][-1]))]
+        cos, sin = rope_tables(c["query_seq_len"], c["dit_dim"] // c["dit_heads"], c["rope_theta"])
+        for i in range(c["dit_layers"]):
+            checks += [("dit.%d.self_attn.cos" % i, cos), ("dit.%d.self_attn.sin" % i, sin)]
+        for key, table in checks:
+            m = check_stored_table(self.sd_raw, key, table)
+            if m is not None:
+                self.stored_tables[key] = m
+
     def _temporal_row0(self, C):
         buf = self.opt("vlm.visual_temporal_embed.pos_idx_to_embed")
-        if buf is not None:
+        if buf is not None:  # agrees with the formula (checked in _check_tables)
             return buf[0]
-        # computed in float32 exactly as torch does (row 0 only is needed)
-        T = self.cfg["temporal_max"]
-        den = torch.exp(-math.log(10000) * torch.arange(0, C, 2) / C)
-        fr = torch.arange(0, T).reshape(T, 1) * den
-        pe = torch.zeros((T, C))
-        pe[:, 0::2] = torch.sin(fr)
-        pe[:, 1::2] = torch.cos(fr)
-        return pe[0].to(self.dtype)
+        return temporal_table(self.cfg["temporal_max"], C)[0].to(self.dtype)
 
     def encode_image(self, pixel):
         """Florence _encode_image (spec 1.3): returns dict(davit=[hw,C], tokens=[1+hw, D])."""
@@ -501,12 +553,9 @@ class ThinkProprioRef:
     def _rope(self, i, T, hd):
         cos = self.opt("dit.%d.self_attn.cos" % i)
         sin = self.opt("dit.%d.self_attn.sin" % i)
-        if cos is None or sin is None:
-            fr = torch.arange(0, hd, 2).float()
-            fr = float(self.cfg["rope_theta"]) ** (-fr / hd)
-            pos = torch.arange(self.cfg["query_seq_len"]).float()
-            ang = pos.unsqueeze(1) * fr.unsqueeze(0)
-            cos, sin = ang.cos().to(self.dtype), ang.sin().to(self.dtype)
+        if cos is None or sin is None:  # else they agree with the formula (checked in _check_tables)
+            cos, sin = rope_tables(self.cfg["query_seq_len"], hd, self.cfg["rope_theta"])
+            cos, sin = cos.to(self.dtype), sin.to(self.dtype)
         return cos[:T], sin[:T]
 
     @staticmethod
