@@ -216,10 +216,12 @@ void check_gguf(const std::string& path, const std::string& src_path, const Mode
     // Dropped: the keys inference never uses.
     auto dropped = r.get_string_array("thinkproprio.dropped");
     std::set<std::string> ds(dropped.begin(), dropped.end());
-    EXPECT_TRUE(ds.count("vlm.language_model.final_logits_bias"));
-    EXPECT_TRUE(ds.count("action_space_embedder.action_embeddings"));
-    EXPECT_TRUE(ds.count("adaln.joint_single.modCX.1.weight"));
-    EXPECT_TRUE(ds.count("action_decoders.bimanual_nav.bias"));
+    std::set<std::string> in_source;
+    for (const auto& t : ck->tensors) in_source.insert(t.name);
+    // Each is dropped exactly when the source has it (the committed trained checkpoint is already pruned of them).
+    for (const char* unused : {"vlm.language_model.final_logits_bias", "action_space_embedder.action_embeddings",
+                               "adaln.joint_single.modCX.1.weight", "action_decoders.bimanual_nav.bias"})
+        EXPECT_EQ(ds.count(unused), in_source.count(unused)) << unused;
     EXPECT_EQ(ds.count("action_decoders.eef_delta.bias"), 0u);
     EXPECT_EQ(from_source.size() + dropped.size(), ck->tensors.size());
 

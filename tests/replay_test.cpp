@@ -13,15 +13,11 @@ namespace fs = std::filesystem;
 
 namespace {
 
-// The first of the committed copy and ../shared that exists ("" when neither does).
-std::string test_data(const std::string& rel) {
-    for (const std::string& root : {tp_test::source_dir() + "/tests/data/", tp_test::shared_dir() + "/testdata/"})
-        if (fs::exists(root + rel)) return root + rel;
-    return "";
-}
+// Committed test data (tests/data/trained-tiny, tests/data/episodes): nothing here can skip.
+std::string test_data(const std::string& rel) { return tp_test::source_dir() + "/tests/data/" + rel; }
 
 struct Fixture {
-    std::string dir, gguf, episodes, why_missing;
+    std::string dir, gguf, episodes;
 };
 
 // The trained tiny checkpoint converted at f32 (the embeddings too), and the episodes folder.
@@ -30,10 +26,6 @@ const Fixture& fixture() {
         Fixture x;
         const std::string ckpt = test_data("trained-tiny/thinkproprio-tiny-toy.ckpt");
         x.episodes = test_data("episodes");
-        if (ckpt.empty() || x.episodes.empty()) {
-            x.why_missing = "the trained tiny checkpoint or the recorded episodes are absent (tests/data, ../shared)";
-            return x;
-        }
         x.dir = tp_test::temp_dir("replay");
         x.gguf = x.dir + "/trained-tiny.gguf";
         auto r = tp_test::run(tp_test::cli() + " convert '" + ckpt + "' --out '" + x.gguf +
@@ -44,9 +36,6 @@ const Fixture& fixture() {
     }();
     return f;
 }
-
-#define NEED_FIXTURE() \
-    if (!fixture().why_missing.empty()) GTEST_SKIP() << fixture().why_missing
 
 std::vector<nlohmann::json> read_jsonl(const std::string& path) {
     std::vector<nlohmann::json> out;
@@ -78,7 +67,6 @@ const std::string& replay_5003() {
 }
 
 TEST(Replay, OneLinePerStepWithRunsFieldsAndTheStepSeed) {
-    NEED_FIXTURE();
     const auto lines = read_jsonl(replay_5003());
     ASSERT_EQ(lines.size(), 28u);
     for (size_t k = 0; k < lines.size(); ++k) {
@@ -110,7 +98,6 @@ TEST(Replay, OneLinePerStepWithRunsFieldsAndTheStepSeed) {
 }
 
 TEST(Replay, ResumeFinishesAnInterruptedReplay) {
-    NEED_FIXTURE();
     const std::string full = tp_test::read_file(replay_5003());
     const std::string dir = tp_test::temp_dir("replay-resume"), out = dir + "/r.jsonl";
     // the first 20 lines and half of the 21st, as an interrupted replay leaves them
@@ -144,7 +131,6 @@ TEST(Replay, ResumeFinishesAnInterruptedReplay) {
 }
 
 TEST(Replay, BadEpisodeWritesNothing) {
-    NEED_FIXTURE();
     const std::string dir = tp_test::temp_dir("replay-bad"), ep = dir + "/ep", out = dir + "/r.jsonl";
     fs::copy(fixture().episodes + "/toy-5003", ep, fs::copy_options::recursive);
     fs::remove(ep + "/static/000007.png");
@@ -165,7 +151,6 @@ TEST(Replay, BadEpisodeWritesNothing) {
 }
 
 TEST(SelectionStatsCli, FromAModelEqualsFromItsReplay) {
-    NEED_FIXTURE();
     auto a = tp_test::run(tp_test::cli() + " selection-stats --json --results '" + replay_5003() + "'");
     ASSERT_EQ(a.exit_code, 0) << a.err;
     auto b = tp_test::run(tp_test::cli() + " selection-stats --json --quiet '" + fixture().gguf + "' --episode '" +
@@ -181,7 +166,6 @@ TEST(SelectionStatsCli, FromAModelEqualsFromItsReplay) {
 }
 
 TEST(OverlayCli, EpisodeStepsAndContactSheet) {
-    NEED_FIXTURE();
     const std::string out = tp_test::temp_dir("overlay-cli") + "/ov";
     auto r = tp_test::run(tp_test::cli() + " overlay --results '" + replay_5003() + "' --episode '" + fixture().episodes +
                           "/toy-5003' --out '" + out + "' --every 9 --sheet 4");
@@ -202,7 +186,6 @@ TEST(OverlayCli, EpisodeStepsAndContactSheet) {
 }
 
 TEST(OverlayCli, OneObservation) {
-    NEED_FIXTURE();
     const std::string ep = fixture().episodes + "/toy-5001";
     std::string state;
     std::istringstream(tp_test::read_file(ep + "/proprio.txt")) >> state;
