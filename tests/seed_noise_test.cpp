@@ -58,8 +58,14 @@ TEST(SeedNoise, RunSeedUsesTheDocumentedGenerator) {
     std::vector<int64_t> shape;
     const std::vector<float> noise = tp::read_npy_f32(dir + "/dump/noise.npy", &shape);
     EXPECT_EQ(shape, (std::vector<int64_t>{10, 7}));
-    for (const auto& c : golden()["cases"])
-        if (c["seed"] == "1234") EXPECT_EQ(bits(noise), golden_bits(c));
+    int found = 0;
+    const json g = golden();  // not `golden()["cases"]` in the loop: that would iterate a destroyed temporary
+    for (const auto& c : g["cases"]) {
+        if (c["seed"].get<std::string>() != "1234" || c["n"].get<int>() != 70) continue;
+        EXPECT_EQ(bits(noise), golden_bits(c));
+        ++found;
+    }
+    EXPECT_EQ(found, 1) << "seed_noise_golden.json has one case with seed 1234, n 70";
 }
 
 }  // namespace
