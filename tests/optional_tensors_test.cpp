@@ -213,8 +213,7 @@ TEST(OptionalTensors, WithoutPrecomputedTablesTheStagesComputeThem) {
 }
 
 TEST(OptionalTensors, LoaderTablesMatchTheTrainedCheckpointsTorchBuffers) {
-    const std::string ckpt = tp_test::shared_dir() + "/testdata/trained-tiny/thinkproprio-tiny-toy.ckpt";
-    if (!tp_test::file_exists(ckpt)) GTEST_SKIP() << "no trained tiny checkpoint in ../shared/testdata/trained-tiny";
+    const std::string ckpt = tp_test::source_dir() + "/tests/data/trained-tiny/thinkproprio-tiny-toy.ckpt";  // committed
     std::unique_ptr<Checkpoint> ck = open_checkpoint(ckpt);
     ASSERT_TRUE(ck->config);
     const ModelConfig cfg = ModelConfig::from_json(*ck->config, ckpt, nullptr);
@@ -238,17 +237,17 @@ TEST(OptionalTensors, LoaderTablesMatchTheTrainedCheckpointsTorchBuffers) {
         const size_t cols = static_cast<size_t>(t.shape[1]);
         for (size_t i = 0; i < made.size(); ++i) {
             const double d = std::fabs(double(made[i]) - torch_values[i]);
-            worst = std::max(worst, d);
-            if (i < cols) worst_row0 = std::max(worst_row0, d);
+            worst = tp_test::max_nan(worst, d);  // a NaN fails the checks below
+            if (i < cols) worst_row0 = tp_test::max_nan(worst_row0, d);
         }
         std::printf("%s: largest difference from torch's buffer %.3g (row 0: %.3g)\n", k.c_str(), worst, worst_row0);
         if (kind == Absent::CosineTemporal) {
             // Angles reach ~100 rad, where one float32 ulp of the angle (torch may round it differently) is 7.6e-6.
-            EXPECT_LE(worst, 8e-6) << k;
+            EXPECT_TRUE(tp_test::within(worst, 8e-6)) << k << ": " << worst;
             // Inference uses only row 0 (one frame): it must be exact.
             EXPECT_EQ(worst_row0, 0.0) << k;
         } else {
-            EXPECT_LE(worst, 2.4e-7) << k << ": more than 2 float32 ulps of 1 from torch's cos / sin";
+            EXPECT_TRUE(tp_test::within(worst, 2.4e-7)) << k << ": " << worst << ", more than 2 float32 ulps of 1 from torch's cos / sin";
         }
         ++compared;
     }
