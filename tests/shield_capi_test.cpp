@@ -3,7 +3,9 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <cstring>
 #include <string>
+#include <thread>
 #include <vector>
 
 #include "tests/test_util.h"
@@ -174,6 +176,63 @@ TEST(ShieldCapi, BadArgumentsAndInputsHaveTheirStatus) {
     EXPECT_EQ(check(p, kProprio.data(), 15, a.size()), TP_ERR_INPUT);
     EXPECT_NE(std::string(tp_last_error(nullptr)).find("actions[3][4]"), std::string::npos) << tp_last_error(nullptr);
     EXPECT_EQ(a[0], 1.0f);
+    tp_scene_free(s);
+}
+
+TEST(ShieldCapi, OneSceneSharedBetweenThreads) {
+    // include/thinkproprio.h: a scene is read-only after loading and may be shared between threads, and errors are
+    // the calling thread's. Reference results one at a time, then four threads checking the same scene at once (one
+    // of them also failing on NaN in between) must reproduce them byte for byte.
+    tp_scene* s = nullptr;
+    ASSERT_EQ(tp_scene_load(files().scene.c_str(), &s), TP_OK);
+    tp_shield_params p = tp_shield_default_params();
+    p.tool_size[0] = 0.01;
+    p.policy = TP_SHIELD_TRUNCATE;
+    constexpr int kCases = 6;
+    auto start = [](int c) {  // cases 0-2 meet the wall at different steps, 3-5 stay clear of it (y = 0.7 is outside
+        std::vector<double> q = kProprio;  // the workspace instead, from step 0)
+        q[0] = -0.02 * c;
+        if (c >= 3) q[1] = 0.7;
+        return q;
+    };
+    std::vector<tp_shield_result> want(kCases);
+    std::vector<std::vector<float>> want_actions(kCases);
+    for (int c = 0; c < kCases; ++c) {
+        want_actions[c] = chunk();
+        ASSERT_EQ(tp_check_chunk(s, start(c).data(), 15, want_actions[c].data(), 70, p, &want[c]), TP_OK);
+    }
+    EXPECT_EQ(want[0].first_unsafe_step, 4);
+    EXPECT_EQ(want[1].first_unsafe_step, 5);
+    EXPECT_EQ(want[2].first_unsafe_step, 6);
+    EXPECT_EQ(want[3].first_unsafe_step, 0);
+    std::vector<int> mismatches(4, 0);
+    std::vector<std::string> errors(4);
+    int n_logged = 0;  // the log callback runs under the library's lock
+    tp_set_log_callback([](int level, const char*, void* n) { *static_cast<int*>(n) += level == 2; }, &n_logged);
+    std::vector<std::thread> threads;
+    for (int w = 0; w < 4; ++w)
+        threads.emplace_back([&, w] {
+            for (int round = 0; round < 50; ++round)
+                for (int c = 0; c < kCases; ++c) {
+                    std::vector<float> a = chunk();
+                    tp_shield_result r;
+                    std::memset(&r, 0xff, sizeof r);
+                    const tp_status st = tp_check_chunk(s, start(c).data(), 15, a.data(), a.size(), p, &r);
+                    mismatches[w] += st != TP_OK || std::memcmp(&r, &want[c], sizeof r) != 0 || a != want_actions[c];
+                    if (w == 0) {
+                        std::vector<double> nan_q = start(c);
+                        nan_q[1] = NAN;
+                        mismatches[w] += tp_check_chunk(s, nan_q.data(), 15, a.data(), a.size(), p, &r) != TP_ERR_INPUT;
+                    }
+                }
+            errors[w] = tp_last_error(nullptr);
+        });
+    for (std::thread& t : threads) t.join();
+    tp_set_log_callback(nullptr, nullptr);
+    EXPECT_EQ(n_logged, 50 * kCases);
+    for (int w = 0; w < 4; ++w) EXPECT_EQ(mismatches[w], 0) << "thread " << w;
+    EXPECT_NE(errors[0].find("proprio[1]"), std::string::npos) << errors[0];
+    for (int w = 1; w < 4; ++w) EXPECT_EQ(errors[w], "") << "thread " << w << " sees another thread's error";
     tp_scene_free(s);
 }
 
