@@ -15,10 +15,9 @@ namespace {
 
 using nlohmann::json;
 
-// Python's json module writes NaN, Infinity and -Infinity, which are not JSON. Rather than let the parser stop
-// with "syntax error" at a byte offset, they become a marker string, and the field reader names the obstacle and
-// field that holds one.
 const std::string kNonFiniteMarker = "\x01nonfinite:";
+
+}  // namespace
 
 std::string mark_nonfinite(const std::string& text) {
     static const char* const tokens[] = {"-Infinity", "Infinity", "NaN"};
@@ -56,6 +55,14 @@ std::string mark_nonfinite(const std::string& text) {
     return out;
 }
 
+std::string nonfinite_token(const json& v) {
+    if (!v.is_string()) return "";
+    const std::string& t = v.get_ref<const std::string&>();
+    return t.rfind(kNonFiniteMarker, 0) == 0 ? t.substr(kNonFiniteMarker.size()) : "";
+}
+
+namespace {
+
 // Where a field lives, for messages: "obstacle 'wall' (obstacles[2]): ", "workspace: " or "".
 struct Where {
     const std::string& source;
@@ -67,7 +74,7 @@ struct Where {
 };
 
 std::string kind_of(const json& v) {
-    if (v.is_string()) return v.get<std::string>().rfind(kNonFiniteMarker, 0) == 0 ? "a non-finite number" : "a string";
+    if (v.is_string()) return nonfinite_token(v).empty() ? "a string" : "a non-finite number";
     if (v.is_boolean()) return "a boolean";
     if (v.is_number()) return "a number";
     if (v.is_array()) return "a list";
@@ -76,8 +83,7 @@ std::string kind_of(const json& v) {
 }
 
 double number(const Where& w, const std::string& field, const json& v) {
-    if (v.is_string() && v.get<std::string>().rfind(kNonFiniteMarker, 0) == 0)
-        w.fail_field(field, "is " + v.get<std::string>().substr(kNonFiniteMarker.size()) + " (must be a finite number)");
+    if (const std::string t = nonfinite_token(v); !t.empty()) w.fail_field(field, "is " + t + " (must be a finite number)");
     if (!v.is_number()) w.fail_field(field, "must be a number, got " + kind_of(v));
     const double d = v.get<double>();
     if (!std::isfinite(d)) w.fail_field(field, "is not finite");

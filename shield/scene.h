@@ -6,6 +6,8 @@
 #include <string>
 #include <vector>
 
+#include <nlohmann/json_fwd.hpp>
+
 #include "shield/shape.h"
 
 namespace tp::shield {
@@ -31,6 +33,13 @@ constexpr int kSceneVersion = 1;
 
 Scene parse_scene(const std::string& json_text, const std::string& source);
 Scene load_scene(const std::string& path);
+
+// Python's json module writes NaN, Infinity and -Infinity, which are not JSON. Rather than let the parser stop with
+// "syntax error" at a byte offset, mark_nonfinite turns each such token outside strings into a marker string before
+// parsing, and nonfinite_token(value) gives back "NaN", "Infinity" or "-Infinity" for a marker ("" for anything
+// else), so a reader can name the field that holds one (scene files, check-path's chunk files).
+std::string mark_nonfinite(const std::string& json_text);
+std::string nonfinite_token(const nlohmann::json& value);
 
 // Checks that a hull's points span a volume: at least 4 points, not all on one plane (relative to their extent).
 // Returns an empty string when they do, else what is wrong.

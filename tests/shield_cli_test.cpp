@@ -2,6 +2,8 @@
 // converter stores (convert --motion, check-path --model) and run --scene / --shield-policy on a tiny model.
 #include <gtest/gtest.h>
 
+#include <cmath>
+
 #include <nlohmann/json.hpp>
 
 #include "formats/gguf.h"
@@ -110,6 +112,21 @@ TEST(CheckPathCli, BadArgumentsAreExit2AndBadInputsExit1) {
                      " --proprio 0,0,nan,0,0,0,0,0,0,0,0,0,0,0,1 " + a);
     EXPECT_EQ(r.exit_code, 1);
     EXPECT_NE(r.err.find("proprio[2]"), std::string::npos) << r.err;
+    // NaN / Infinity as Python's json.dump writes them, and NaN in a .npy: input errors naming the element.
+    tp_test::write_file(files().dir + "/nan.json", "[[1,0,0,0,0,0,1],[1,0,0,0,0,NaN,1]]");
+    r = check_path("--actions " + q(files().dir + "/nan.json"));
+    EXPECT_EQ(r.exit_code, 1);
+    EXPECT_NE(r.err.find("actions[1][5] is NaN"), std::string::npos) << r.err;
+    tp_test::write_file(files().dir + "/inf.json", R"({"actions": [[1,0,-Infinity,0,0,0,1]]})");
+    r = check_path("--actions " + q(files().dir + "/inf.json"));
+    EXPECT_EQ(r.exit_code, 1);
+    EXPECT_NE(r.err.find("actions[0][2] is -Infinity"), std::string::npos) << r.err;
+    const float nan_row[7] = {1, 0, 0, NAN, 0, 0, 1};
+    tp::write_npy_f32(files().dir + "/nan.npy", {1, 7}, nan_row);
+    r = check_path("--actions " + q(files().dir + "/nan.npy"));
+    EXPECT_EQ(r.exit_code, 1);
+    EXPECT_NE(r.err.find("actions[0][3]"), std::string::npos) << r.err;
+    EXPECT_EQ(r.out, "");
     tp_test::write_file(files().dir + "/ragged.json", "[[1,0,0,0,0,0,1],[1,0,0]]");
     r = check_path("--actions " + q(files().dir + "/ragged.json"));
     EXPECT_EQ(r.exit_code, 1);

@@ -10,6 +10,7 @@
 #include "formats/npy.h"
 #include "formats/text_file.h"
 #include "shield/geometry.h"
+#include "shield/scene.h"
 #include "tools/command.h"
 #include "tools/observation_args.h"
 #include "tools/shield_cli.h"
@@ -30,7 +31,7 @@ std::vector<float> load_chunk(const std::string& path, int* n_steps, int* action
     }
     nlohmann::json j;
     try {
-        j = nlohmann::json::parse(tp::read_text_file(path, "actions"));
+        j = nlohmann::json::parse(tp::shield::mark_nonfinite(tp::read_text_file(path, "actions")));
     } catch (const nlohmann::json::exception& e) {
         tp::fail(path, ": bad JSON: ", e.what());
     }
@@ -43,6 +44,8 @@ std::vector<float> load_chunk(const std::string& path, int* n_steps, int* action
         if (t > 0 && row.size() != j[0].size())
             tp::fail(path, ": actions[", t, "] has ", row.size(), " values, actions[0] has ", j[0].size());
         for (size_t k = 0; k < row.size(); ++k) {
+            if (const std::string nf = tp::shield::nonfinite_token(row[k]); !nf.empty())
+                tp::fail(path, ": actions[", t, "][", k, "] is ", nf, " (must be a finite number)");
             if (!row[k].is_number()) tp::fail(path, ": actions[", t, "][", k, "] is not a number");
             a.push_back(row[k].get<float>());
         }
