@@ -127,18 +127,21 @@ void flow_velocity(const Model& m, const ActionContext& ctx, const TimeCondition
     const int A = c.dit_dim, T = c.act_window, hd = c.dit_head_dim, heads = c.dit_heads, H = c.dit_mlp_hidden;
     const size_t TA = static_cast<size_t>(T) * A;
     s.x.resize(TA);
-    s.h.resize(TA);
-    s.tmp.resize(TA);
-    s.attn.resize(TA);
-    s.q.resize(TA);
+    s.normed.resize(TA);
+    s.branch.resize(TA);
+    s.enc_hidden.resize(TA);
+    s.queries.resize(TA);
+    s.keys.resize(TA);
+    s.values.resize(TA);
+    s.attn_out.resize(TA);
     s.qkv.resize(3 * TA);
     s.gate.resize(static_cast<size_t>(T) * H);
     s.up.resize(static_cast<size_t>(T) * H);
 
     // action encoder: fc1 -> GELU -> fc2
-    linear(z, T, a.enc_fc1_w, &a.enc_fc1_b, s.tmp.data(), pool);
-    gelu_erf(s.tmp.data(), static_cast<int64_t>(TA));
-    linear(s.tmp.data(), T, a.enc_fc2_w, &a.enc_fc2_b, s.x.data(), pool);
+    linear(z, T, a.enc_fc1_w, &a.enc_fc1_b, s.enc_hidden.data(), pool);
+    gelu_erf(s.enc_hidden.data(), static_cast<int64_t>(TA));
+    linear(s.enc_hidden.data(), T, a.enc_fc2_w, &a.enc_fc2_b, s.x.data(), pool);
 
     const float scale = 1.0f / std::sqrt(static_cast<float>(hd));
     const int half = hd / 2;
@@ -149,21 +152,23 @@ void flow_velocity(const Model& m, const ActionContext& ctx, const TimeCondition
         const float *shift_mlp = mod + 3 * A, *scale_mlp = mod + 4 * A, *gate_mlp = mod + 5 * A;
 
         // a) causal self-attention with q/k RmsNorm and RoPE, modulated and gated
-        rms_norm_to(s.x.data(), s.h.data(), T, A, k.norm1.f32(), c.eps_rms);
+        rms_norm_to(s.x.data(), s.normed.data(), T, A, k.norm1.f32(), c.eps_rms);
         for (int t = 0; t < T; ++t)
-            for (int i = 0; i < A; ++i) s.h[t * A + i] = s.h[t * A + i] * (1.0f + scale_msa[i]) + shift_msa[i];
-        linear(s.h.data(), T, k.sa_qkv, nullptr, s.qkv.data(), pool);
+            for (int i = 0; i < A; ++i)
+                s.normed[t * A + i] = s.normed[t * A + i] * (1.0f + scale_msa[i]) + shift_msa[i];
+        linear(s.normed.data(), T, k.sa_qkv, nullptr, s.qkv.data(), pool);
         // split into q, k, v [T, A]
         for (int t = 0; t < T; ++t) {
-            std::memcpy(&s.q[t * A], &s.qkv[static_cast<size_t>(t) * 3 * A], sizeof(float) * A);
-            std::memcpy(&s.tmp[t * A], &s.qkv[static_cast<size_t>(t) * 3 * A + A], sizeof(float) * A);
-            std::memcpy(&s.attn[t * A], &s.qkv[static_cast<size_t>(t) * 3 * A + 2 * A], sizeof(float) * A);
+            std::memcpy(&s.queries[t * A], &s.qkv[static_cast<size_t>(t) * 3 * A], sizeof(float) * A);
+            std::memcpy(&s.keys[t * A], &s.qkv[static_cast<size_t>(t) * 3 * A + A], sizeof(float) * A);
+            std::memcpy(&s.values[t * A], &s.qkv[static_cast<size_t>(t) * 3 * A + 2 * A], sizeof(float) * A);
         }
-        rms_norm_to(s.q.data(), s.q.data(), static_cast<int64_t>(T) * heads, hd, k.sa_q_norm.f32(), c.eps_rms);
-        rms_norm_to(s.tmp.data(), s.tmp.data(), static_cast<int64_t>(T) * heads, hd, k.sa_k_norm.f32(), c.eps_rms);
+        const int64_t head_rows = static_cast<int64_t>(T) * heads;  // [T, heads, hd] as rows of hd
+        rms_norm_to(s.queries.data(), s.queries.data(), head_rows, hd, k.sa_q_norm.f32(), c.eps_rms);
+        rms_norm_to(s.keys.data(), s.keys.data(), head_rows, hd, k.sa_k_norm.f32(), c.eps_rms);
         const float* cosb = k.rope_cos.f32();
         const float* sinb = k.rope_sin.f32();
-        for (float* buf : {s.q.data(), s.tmp.data()}) {
+        for (float* buf : {s.queries.data(), s.keys.data()}) {
             for (int t = 0; t < T; ++t)
                 for (int hh = 0; hh < heads; ++hh) {
                     float* x = buf + static_cast<size_t>(t) * A + hh * hd;
@@ -175,35 +180,35 @@ void flow_velocity(const Model& m, const ActionContext& ctx, const TimeCondition
                     }
                 }
         }
-        for (size_t i = 0; i < TA; ++i) s.q[i] *= scale;
-        s.v.resize(TA);
-        multi_head_attention(s.q.data(), s.tmp.data(), s.attn.data(), T, T, heads, hd, true, s.v.data(), s.scores,
-                             pool);
-        linear(s.v.data(), T, k.sa_out, nullptr, s.h.data(), pool);
+        for (size_t i = 0; i < TA; ++i) s.queries[i] *= scale;
+        multi_head_attention(s.queries.data(), s.keys.data(), s.values.data(), T, T, heads, hd, true,
+                             s.attn_out.data(), s.scores, pool);
+        linear(s.attn_out.data(), T, k.sa_out, nullptr, s.branch.data(), pool);
         for (int t = 0; t < T; ++t)
-            for (int i = 0; i < A; ++i) s.x[t * A + i] += gate_msa[i] * s.h[t * A + i];
+            for (int i = 0; i < A; ++i) s.x[t * A + i] += gate_msa[i] * s.branch[t * A + i];
 
         // b) cross-attention to the VLM context: no modulation, no gate, no RoPE, no mask
-        rms_norm_to(s.x.data(), s.h.data(), T, A, k.norm2.f32(), c.eps_rms);
-        linear(s.h.data(), T, k.ca_q, nullptr, s.q.data(), pool);
-        rms_norm_to(s.q.data(), s.q.data(), static_cast<int64_t>(T) * heads, hd, k.ca_q_norm.f32(), c.eps_rms);
-        for (size_t i = 0; i < TA; ++i) s.q[i] *= scale;
-        multi_head_attention(s.q.data(), ctx.keys[b].data(), ctx.vals[b].data(), T, ctx.n_tokens, heads, hd, false,
-                             s.v.data(), s.scores, pool);
-        linear(s.v.data(), T, k.ca_out, nullptr, s.h.data(), pool);
-        add_inplace(s.x.data(), s.h.data(), static_cast<int64_t>(TA));
+        rms_norm_to(s.x.data(), s.normed.data(), T, A, k.norm2.f32(), c.eps_rms);
+        linear(s.normed.data(), T, k.ca_q, nullptr, s.queries.data(), pool);
+        rms_norm_to(s.queries.data(), s.queries.data(), head_rows, hd, k.ca_q_norm.f32(), c.eps_rms);
+        for (size_t i = 0; i < TA; ++i) s.queries[i] *= scale;
+        multi_head_attention(s.queries.data(), ctx.keys[b].data(), ctx.vals[b].data(), T, ctx.n_tokens, heads, hd,
+                             false, s.attn_out.data(), s.scores, pool);
+        linear(s.attn_out.data(), T, k.ca_out, nullptr, s.branch.data(), pool);
+        add_inplace(s.x.data(), s.branch.data(), static_cast<int64_t>(TA));
 
         // c) SwiGLU MLP, modulated and gated
-        rms_norm_to(s.x.data(), s.h.data(), T, A, k.norm3.f32(), c.eps_rms);
+        rms_norm_to(s.x.data(), s.normed.data(), T, A, k.norm3.f32(), c.eps_rms);
         for (int t = 0; t < T; ++t)
-            for (int i = 0; i < A; ++i) s.h[t * A + i] = s.h[t * A + i] * (1.0f + scale_mlp[i]) + shift_mlp[i];
-        linear(s.h.data(), T, k.ffn_gate, nullptr, s.gate.data(), pool);
-        linear(s.h.data(), T, k.ffn_up, nullptr, s.up.data(), pool);
+            for (int i = 0; i < A; ++i)
+                s.normed[t * A + i] = s.normed[t * A + i] * (1.0f + scale_mlp[i]) + shift_mlp[i];
+        linear(s.normed.data(), T, k.ffn_gate, nullptr, s.gate.data(), pool);
+        linear(s.normed.data(), T, k.ffn_up, nullptr, s.up.data(), pool);
         silu(s.gate.data(), static_cast<int64_t>(T) * H);
         for (size_t i = 0; i < s.gate.size(); ++i) s.gate[i] *= s.up[i];
-        linear(s.gate.data(), T, k.ffn_down, nullptr, s.h.data(), pool);
+        linear(s.gate.data(), T, k.ffn_down, nullptr, s.branch.data(), pool);
         for (int t = 0; t < T; ++t)
-            for (int i = 0; i < A; ++i) s.x[t * A + i] += gate_mlp[i] * s.h[t * A + i];
+            for (int i = 0; i < A; ++i) s.x[t * A + i] += gate_mlp[i] * s.branch[t * A + i];
     }
     linear(s.x.data(), T, a.dec_w, &a.dec_b, v, pool);
 }

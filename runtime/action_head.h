@@ -34,8 +34,17 @@ struct ActionContext {
 
 void action_context(const Model& m, const float* features, int N, ActionContext& ctx, ThreadPool* pool);
 
+// flow_velocity's buffers (sized on first use, reused by every later call). [T, A] unless said otherwise.
 struct ActionScratch {
-    std::vector<float> x, h, qkv, q, k, v, attn, tmp, gate, up, scores;
+    std::vector<float> x;           // the residual stream
+    std::vector<float> normed;      // a sublayer's input: RmsNorm(x), modulated where the block modulates
+    std::vector<float> branch;      // a sublayer's output, before it is added (gated or not) to x
+    std::vector<float> enc_hidden;  // the action encoder's hidden layer
+    std::vector<float> qkv;         // self-attention's fused projection [T, 3A]
+    std::vector<float> queries, keys, values;  // self-attention's (keys and values) and both attentions' queries
+    std::vector<float> attn_out;    // an attention's head outputs, before its output projection
+    std::vector<float> gate, up;    // the SwiGLU MLP's two projections [T, dit_mlp_hidden]
+    std::vector<float> scores;      // multi_head_attention's score rows
 };
 
 // v = f(z, t): z and v are [act_window, action_dim].

@@ -62,12 +62,13 @@ void depthwise_conv3x3(const float* x, int H, int W, int C, const float* w, cons
 namespace {
 
 // x += dwconv3x3(x), for each of the B images
-void dwconv_residual(float* x, int B, int H, int W, int C, const Tensor& w, const Tensor& b, std::vector<float>& tmp) {
+void dwconv_residual(float* x, int B, int H, int W, int C, const Tensor& w, const Tensor& b,
+                     std::vector<float>& branch) {
     const size_t n = static_cast<size_t>(H) * W * C;
-    tmp.resize(n);
+    branch.resize(n);
     for (int img = 0; img < B; ++img) {
-        depthwise_conv3x3(x + img * n, H, W, C, w.f32(), b.f32(), tmp.data());
-        add_inplace(x + img * n, tmp.data(), static_cast<int64_t>(n));
+        depthwise_conv3x3(x + img * n, H, W, C, w.f32(), b.f32(), branch.data());
+        add_inplace(x + img * n, branch.data(), static_cast<int64_t>(n));
     }
 }
 
@@ -79,10 +80,10 @@ void window_attention_residual(float* x, int B, int H, int W, int C, int heads, 
     const int64_t per_image = static_cast<int64_t>(H) * W, n_tok = per_image * B;
     // qkv of the real tokens only. A padded token is exactly zero after the norm, so its qkv row is the bias: the
     // padding is never materialised (at 224 px it would be 3x the real tokens in stage 2).
-    s.t0.resize(static_cast<size_t>(n_tok) * C);
-    layer_norm_to(x, s.t0.data(), n_tok, C, b.attn_norm_w.f32(), b.attn_norm_b.f32(), eps);
-    s.qkv.resize(static_cast<size_t>(n_tok) * 3 * C);
-    linear(s.t0.data(), n_tok, b.attn_qkv_w, &b.attn_qkv_b, s.qkv.data(), pool);
+    s.normed.resize(static_cast<size_t>(n_tok) * C);
+    layer_norm_to(x, s.normed.data(), n_tok, C, b.attn_norm_w.f32(), b.attn_norm_b.f32(), eps);
+    s.qkv_or_mlp_hidden.resize(static_cast<size_t>(n_tok) * 3 * C);
+    linear(s.normed.data(), n_tok, b.attn_qkv_w, &b.attn_qkv_b, s.qkv_or_mlp_hidden.data(), pool);
     const float* pad_row = b.attn_qkv_b.f32();
     const float scale = 1.0f / std::sqrt(static_cast<float>(hd));
     const int n_tasks = B * nw * heads;
@@ -91,9 +92,9 @@ void window_attention_residual(float* x, int B, int H, int W, int C, int heads, 
     // Florence does), queries only for real tokens; O = P V. The matmul kernel runs without the pool: the tasks
     // are spread over the workers. Per worker: scores N x N, q / k / out N x hd, v^T hd x N, token indices.
     const size_t per_worker = static_cast<size_t>(N) * N + 4 * static_cast<size_t>(N) * hd + N;
-    s.attn.resize(static_cast<size_t>(n_workers) * per_worker);
+    s.attn_workspace.resize(static_cast<size_t>(n_workers) * per_worker);
     auto task = [&](int64_t begin, int64_t end, int worker) {
-        float* scores = &s.attn[static_cast<size_t>(worker) * per_worker];
+        float* scores = &s.attn_workspace[static_cast<size_t>(worker) * per_worker];
         float* qbuf = scores + static_cast<size_t>(N) * N;
         float* kbuf = qbuf + static_cast<size_t>(N) * hd;
         float* vt = kbuf + static_cast<size_t>(N) * hd;
@@ -108,7 +109,8 @@ void window_attention_residual(float* x, int B, int H, int W, int C, int heads, 
             for (int i = 0; i < N; ++i) {  // window positions in row-major order
                 const int h = y0 + i / ws, w = x0 + i % ws;
                 const bool inside = h < H && w < W;
-                const float* row = inside ? &s.qkv[(first + static_cast<size_t>(h) * W + w) * 3 * C] : pad_row;
+                const float* row =
+                    inside ? &s.qkv_or_mlp_hidden[(first + static_cast<size_t>(h) * W + w) * 3 * C] : pad_row;
                 for (int d = 0; d < hd; ++d) {
                     kbuf[i * hd + d] = row[C + hh * hd + d];
                     vt[static_cast<size_t>(d) * N + i] = row[2 * C + hh * hd + d];
@@ -121,9 +123,9 @@ void window_attention_residual(float* x, int B, int H, int W, int C, int heads, 
             matmul(qbuf, n_real, hd, WeightRef{GGMLType::F32, kbuf, N, hd}, nullptr, scores, N, nullptr);
             for (int i = 0; i < n_real; ++i) softmax_row(scores + static_cast<size_t>(i) * N, N);
             matmul(scores, n_real, N, WeightRef{GGMLType::F32, vt, hd, N}, nullptr, obuf, hd, nullptr);
-            // s.t0 (the normalised tokens) was consumed by qkv: reuse it for the head outputs, in grid order.
+            // s.normed (the normalised tokens) was consumed by qkv: reuse it for the head outputs, in grid order.
             for (int r = 0; r < n_real; ++r)
-                std::memcpy(&s.t0[static_cast<size_t>(real[r]) * C + hh * hd], obuf + static_cast<size_t>(r) * hd,
+                std::memcpy(&s.normed[static_cast<size_t>(real[r]) * C + hh * hd], obuf + static_cast<size_t>(r) * hd,
                             sizeof(float) * hd);
         }
     };
@@ -131,9 +133,9 @@ void window_attention_residual(float* x, int B, int H, int W, int C, int heads, 
         pool->parallel_for(n_tasks, task);
     else
         task(0, n_tasks, 0);
-    s.t1.resize(static_cast<size_t>(n_tok) * C);
-    linear(s.t0.data(), n_tok, b.attn_out_w, &b.attn_out_b, s.t1.data(), pool);
-    add_inplace(x, s.t1.data(), n_tok * C);
+    s.branch.resize(static_cast<size_t>(n_tok) * C);
+    linear(s.normed.data(), n_tok, b.attn_out_w, &b.attn_out_b, s.branch.data(), pool);
+    add_inplace(x, s.branch.data(), n_tok * C);
 }
 
 // x += ChannelAttention(LN(x)): per group, a (C/G x C/G) attention over channels, q scaled by N^-0.5 (spec 1.2).
@@ -141,24 +143,24 @@ void channel_attention_residual(float* x, int B, int n_tok, int C, int groups, c
                                 DavitScratch& s, ThreadPool* pool, double eps) {
     const int cg = C / groups;
     const int64_t rows = static_cast<int64_t>(B) * n_tok;
-    s.t0.resize(static_cast<size_t>(rows) * C);
-    layer_norm_to(x, s.t0.data(), rows, C, b.attn_norm_w.f32(), b.attn_norm_b.f32(), eps);
-    s.qkv.resize(static_cast<size_t>(rows) * 3 * C);
-    linear(s.t0.data(), rows, b.attn_qkv_w, &b.attn_qkv_b, s.qkv.data(), pool);
+    s.normed.resize(static_cast<size_t>(rows) * C);
+    layer_norm_to(x, s.normed.data(), rows, C, b.attn_norm_w.f32(), b.attn_norm_b.f32(), eps);
+    s.qkv_or_mlp_hidden.resize(static_cast<size_t>(rows) * 3 * C);
+    linear(s.normed.data(), rows, b.attn_qkv_w, &b.attn_qkv_b, s.qkv_or_mlp_hidden.data(), pool);
     const float scale = 1.0f / std::sqrt(static_cast<float>(n_tok));
     const int n_workers = pool ? pool->size() : 1;
     // Per group, through the matmul kernel: A = (q^T scale) (k^T)^T [cg x cg], softmax over rows, out = v A^T.
     // Per worker: q^T and k^T (cg x N each) and A.
     const size_t per_worker = 2 * static_cast<size_t>(cg) * n_tok + static_cast<size_t>(cg) * cg;
-    s.attn.resize(static_cast<size_t>(n_workers) * per_worker);
+    s.attn_workspace.resize(static_cast<size_t>(n_workers) * per_worker);
     auto task = [&](int64_t begin, int64_t end, int worker) {
-        float* qt = &s.attn[static_cast<size_t>(worker) * per_worker];
+        float* qt = &s.attn_workspace[static_cast<size_t>(worker) * per_worker];
         float* kt = qt + static_cast<size_t>(cg) * n_tok;
         float* A = kt + static_cast<size_t>(cg) * n_tok;
         for (int64_t task_index = begin; task_index < end; ++task_index) {
             const int64_t img = task_index / groups, g = task_index % groups;
-            const float* qkv = &s.qkv[static_cast<size_t>(img) * n_tok * 3 * C];
-            float* out = &s.t0[static_cast<size_t>(img) * n_tok * C];
+            const float* qkv = &s.qkv_or_mlp_hidden[static_cast<size_t>(img) * n_tok * 3 * C];
+            float* out = &s.normed[static_cast<size_t>(img) * n_tok * C];
             for (int n = 0; n < n_tok; ++n) {
                 const float* row = qkv + static_cast<size_t>(n) * 3 * C + g * cg;
                 for (int a = 0; a < cg; ++a) {
@@ -168,7 +170,7 @@ void channel_attention_residual(float* x, int B, int n_tok, int C, int groups, c
             }
             matmul(qt, cg, n_tok, WeightRef{GGMLType::F32, kt, cg, n_tok}, nullptr, A, cg, nullptr);
             for (int a = 0; a < cg; ++a) softmax_row(A + a * cg, cg);
-            // out[n][a] = sum_c v[n][c] A[a][c]: v read in place (row stride 3C), written into s.t0 (consumed)
+            // out[n][a] = sum_c v[n][c] A[a][c]: v read in place (row stride 3C), written into s.normed (consumed)
             matmul(qkv + 2 * C + g * cg, n_tok, 3 * C, WeightRef{GGMLType::F32, A, cg, cg}, nullptr, out + g * cg, C,
                    nullptr);
         }
@@ -177,22 +179,23 @@ void channel_attention_residual(float* x, int B, int n_tok, int C, int groups, c
         pool->parallel_for(static_cast<int64_t>(B) * groups, task);
     else
         task(0, static_cast<int64_t>(B) * groups, 0);
-    s.t1.resize(static_cast<size_t>(rows) * C);
-    linear(s.t0.data(), rows, b.attn_out_w, &b.attn_out_b, s.t1.data(), pool);
-    add_inplace(x, s.t1.data(), rows * C);
+    s.branch.resize(static_cast<size_t>(rows) * C);
+    linear(s.normed.data(), rows, b.attn_out_w, &b.attn_out_b, s.branch.data(), pool);
+    add_inplace(x, s.branch.data(), rows * C);
 }
 
 // x += fc2(GELU(fc1(LN(x))))
 void mlp_residual(float* x, int64_t n_tok, int C, const DavitSubBlock& b, DavitScratch& s, ThreadPool* pool, double eps) {
     const int hidden = static_cast<int>(b.ffn_up_w.shape[0]);
-    s.t0.resize(static_cast<size_t>(n_tok) * C);
-    layer_norm_to(x, s.t0.data(), n_tok, C, b.ffn_norm_w.f32(), b.ffn_norm_b.f32(), eps);
-    s.qkv.resize(static_cast<size_t>(n_tok) * hidden);
-    linear(s.t0.data(), n_tok, b.ffn_up_w, &b.ffn_up_b, s.qkv.data(), pool);
-    gelu_erf(s.qkv.data(), static_cast<int64_t>(n_tok) * hidden);
-    s.t1.resize(static_cast<size_t>(n_tok) * C);
-    linear(s.qkv.data(), n_tok, b.ffn_down_w, &b.ffn_down_b, s.t1.data(), pool);
-    add_inplace(x, s.t1.data(), static_cast<int64_t>(n_tok) * C);
+    s.normed.resize(static_cast<size_t>(n_tok) * C);
+    layer_norm_to(x, s.normed.data(), n_tok, C, b.ffn_norm_w.f32(), b.ffn_norm_b.f32(), eps);
+    std::vector<float>& h = s.qkv_or_mlp_hidden;  // the attention's qkv is consumed: its buffer holds fc1's output
+    h.resize(static_cast<size_t>(n_tok) * hidden);
+    linear(s.normed.data(), n_tok, b.ffn_up_w, &b.ffn_up_b, h.data(), pool);
+    gelu_erf(h.data(), static_cast<int64_t>(n_tok) * hidden);
+    s.branch.resize(static_cast<size_t>(n_tok) * C);
+    linear(h.data(), n_tok, b.ffn_down_w, &b.ffn_down_b, s.branch.data(), pool);
+    add_inplace(x, s.branch.data(), static_cast<int64_t>(n_tok) * C);
 }
 
 }  // namespace
@@ -210,35 +213,35 @@ void davit_forward(const Model& m, const float* pixels, int B, int H, int W, Dav
         if (st > 0) {
             // tokens (B * h * w, cin); the pre-norm applies before the conv when patch_prenorm
             if (c.patch_prenorm[st])
-                layer_norm(s.x.data(), static_cast<int64_t>(B) * h * w, cin, S.norm_w.f32(), S.norm_b.f32(), eps);
-            s.y.swap(s.x);
-            in = s.y.data();
+                layer_norm(s.tokens.data(), static_cast<int64_t>(B) * h * w, cin, S.norm_w.f32(), S.norm_b.f32(), eps);
+            s.prev_tokens.swap(s.tokens);
+            in = s.prev_tokens.data();
         } else if (c.patch_prenorm[st]) {
             fail(m.path(), ": patch_prenorm on stage 0 (an image input) is not supported");
         }
         const int Ho = (h + 2 * pad - k) / stride + 1, Wo = (w + 2 * pad - k) / stride + 1;
         if (Ho <= 0 || Wo <= 0) fail("image of ", H, "x", W, " px is too small for DaViT stage ", st);
-        s.x.resize(static_cast<size_t>(B) * Ho * Wo * C);
-        patch_embed(in, B, st == 0, h, w, cin, S.conv_w, S.conv_b, k, stride, pad, s.col, s.x.data(), pool);
+        s.tokens.resize(static_cast<size_t>(B) * Ho * Wo * C);
+        patch_embed(in, B, st == 0, h, w, cin, S.conv_w, S.conv_b, k, stride, pad, s.col, s.tokens.data(), pool);
         h = Ho;
         w = Wo;
         const int64_t rows = static_cast<int64_t>(B) * h * w;
-        if (!c.patch_prenorm[st]) layer_norm(s.x.data(), rows, C, S.norm_w.f32(), S.norm_b.f32(), eps);
+        if (!c.patch_prenorm[st]) layer_norm(s.tokens.data(), rows, C, S.norm_w.f32(), S.norm_b.f32(), eps);
         for (int j = 0; j < c.davit_depths[st]; ++j) {
             const DavitSubBlock& sp = S.spatial[j];
-            dwconv_residual(s.x.data(), B, h, w, C, sp.dw1_w, sp.dw1_b, s.t1);
-            window_attention_residual(s.x.data(), B, h, w, C, c.davit_heads[st], c.window_size, sp, s, pool, eps);
-            dwconv_residual(s.x.data(), B, h, w, C, sp.dw2_w, sp.dw2_b, s.t1);
-            mlp_residual(s.x.data(), rows, C, sp, s, pool, eps);
+            dwconv_residual(s.tokens.data(), B, h, w, C, sp.dw1_w, sp.dw1_b, s.branch);
+            window_attention_residual(s.tokens.data(), B, h, w, C, c.davit_heads[st], c.window_size, sp, s, pool, eps);
+            dwconv_residual(s.tokens.data(), B, h, w, C, sp.dw2_w, sp.dw2_b, s.branch);
+            mlp_residual(s.tokens.data(), rows, C, sp, s, pool, eps);
             const DavitSubBlock& ch = S.channel[j];
-            dwconv_residual(s.x.data(), B, h, w, C, ch.dw1_w, ch.dw1_b, s.t1);
-            channel_attention_residual(s.x.data(), B, h * w, C, c.davit_groups[st], ch, s, pool, eps);
-            dwconv_residual(s.x.data(), B, h, w, C, ch.dw2_w, ch.dw2_b, s.t1);
-            mlp_residual(s.x.data(), rows, C, ch, s, pool, eps);
+            dwconv_residual(s.tokens.data(), B, h, w, C, ch.dw1_w, ch.dw1_b, s.branch);
+            channel_attention_residual(s.tokens.data(), B, h * w, C, c.davit_groups[st], ch, s, pool, eps);
+            dwconv_residual(s.tokens.data(), B, h, w, C, ch.dw2_w, ch.dw2_b, s.branch);
+            mlp_residual(s.tokens.data(), rows, C, ch, s, pool, eps);
         }
         cin = C;
     }
-    out.assign(s.x.begin(), s.x.begin() + static_cast<size_t>(B) * h * w * cin);
+    out.assign(s.tokens.begin(), s.tokens.begin() + static_cast<size_t>(B) * h * w * cin);
     out_h = h;
     out_w = w;
 }

@@ -9,8 +9,17 @@
 namespace tp {
 
 // Buffers reused across calls (sized on first use; later calls of the same image size allocate nothing).
+// Per-token buffers are [B * tokens, width], row-major.
 struct DavitScratch {
-    std::vector<float> x, y, t0, t1, col, qkv, attn, win;
+    std::vector<float> tokens;       // the residual stream of the current stage [., C]
+    std::vector<float> prev_tokens;  // the previous stage's tokens, input of this stage's patch convolution
+    std::vector<float> col;          // im2col columns of the patch convolution
+    std::vector<float> normed;       // a sublayer's LayerNorm output; attention then writes its head outputs here
+    std::vector<float> branch;       // a sublayer's output before it is added to `tokens` (also the dwconv's)
+    // qkv [., 3C] in the attention sublayers, the MLP's hidden layer [., mlp_ratio * C] in the MLP sublayers: the
+    // two widest per-token buffers are never live at once, so they share one.
+    std::vector<float> qkv_or_mlp_hidden;
+    std::vector<float> attn_workspace;  // per worker: one task's scores and q / k / v / output slices
 };
 
 // pixels: B images of 3 x H x W (CHW), CLIP-normalised, one after the other. The images share every matrix product
