@@ -23,6 +23,7 @@
 #include "converter/tokenizer_import.h"
 #include "formats/checkpoint.h"
 #include "formats/gguf.h"
+#include "kernels/kernels.h"
 #include "runtime/tokenizer.h"
 #include "shield/motion.h"
 
@@ -210,204 +211,241 @@ uint32_t file_type_of(GGMLType t) {  // ggml's llama_ftype "mostly X"
     }
 }
 
-}  // namespace
 
-ConvertReport convert_checkpoint(const ConvertOptions& opt, std::FILE* log) {
-    const auto t0 = std::chrono::steady_clock::now();
-    ConvertReport rep;
-    auto say = [&](const char* fmt, auto... args) {
-        if (!opt.quiet && log) std::fprintf(log, fmt, args...);
-    };
-    auto warn = [&](const std::string& w) {
-        rep.warnings.push_back(w);
-        if (!opt.quiet && log) std::fprintf(log, "warning: %s\n", w.c_str());
-    };
-    if (opt.input.empty()) fail("convert: no input checkpoint");
-    if (opt.output.empty()) fail("convert: no --out file");
-    const std::string& file = opt.input;
-    {  // fail before the (long) conversion when the output cannot be written
-        std::filesystem::path parent = std::filesystem::path(opt.output).parent_path();
-        if (parent.empty()) parent = ".";
-        if (!std::filesystem::is_directory(parent) || ::access(parent.c_str(), W_OK) != 0)
-            fail("--out ", opt.output, ": folder ", parent.string(), " does not exist or is not writable");
+// Where the run's messages go: warnings are also kept in the report.
+class Log {
+public:
+    Log(std::FILE* f, bool quiet, ConvertReport& rep) : f_(quiet ? nullptr : f), rep_(rep) {}
+    template <typename... Args>
+    void say(const char* fmt, Args... args) {
+        if (f_) std::fprintf(f_, fmt, args...);
+    }
+    void warn(const std::string& w) {
+        rep_.warnings.push_back(w);
+        if (f_) std::fprintf(f_, "warning: %s\n", w.c_str());
     }
 
-    // ---- 1. the checkpoint ----
+private:
+    std::FILE* f_;
+    ConvertReport& rep_;
+};
+
+// Fails before the (long) conversion when the output cannot be written.
+void check_output_folder(const std::string& output) {
+    std::filesystem::path parent = std::filesystem::path(output).parent_path();
+    if (parent.empty()) parent = ".";
+    if (!std::filesystem::is_directory(parent) || ::access(parent.c_str(), W_OK) != 0)
+        fail("--out ", output, ": folder ", parent.string(), " does not exist or is not writable");
+}
+
+// The source tensors under their canonical names (steps 1 and 2). Points into `ck` / `ema_named`.
+struct SourceTensors {
+    std::unique_ptr<Checkpoint> ck;
+    std::vector<SourceTensor> ema_named;                  // --ema: the EMA weights under their state-dict names
+    std::map<std::string, const SourceTensor*> by_canon;  // canonical key -> tensor
+    std::map<std::string, std::string> original_of;       // canonical key -> the key as the file names it
+};
+
+// Step 1b: callbacks.EMA.ema_weights is a list in state-dict order (spec 5); each entry takes its state-dict name.
+std::vector<SourceTensor> ema_weights_by_state_dict_order(const Checkpoint& ck, const std::string& file) {
+    if (ck.ema_weights.empty()) fail(file, ": --ema given but the checkpoint has no callbacks.EMA.ema_weights");
+    if (ck.ema_weights.size() != ck.tensors.size())
+        fail(file, ": callbacks.EMA.ema_weights has ", ck.ema_weights.size(), " tensors but the state dict has ",
+             ck.tensors.size(), " (EMA weights are mapped to state-dict keys by order)");
+    std::vector<SourceTensor> named;
+    for (size_t i = 0; i < ck.tensors.size(); ++i) {
+        const SourceTensor& s = ck.tensors[i];
+        SourceTensor e = ck.ema_weights[i];
+        if (e.shape != s.shape)
+            fail(file, ": ema_weights[", i, "] has shape ", shape_string(e.shape), " but state-dict entry ", i, " (",
+                 s.name, ") has shape ", shape_string(s.shape));
+        e.name = s.name;
+        named.push_back(std::move(e));
+    }
+    return named;
+}
+
+// Steps 1 and 2: open the checkpoint, pick the state dict or the EMA weights, apply --map then the historical
+// spellings.
+void read_source_tensors(const ConvertOptions& opt, Log& log, SourceTensors& out) {
+    const std::string& file = opt.input;
     OpenOptions open_opt;
     open_opt.allow_unknown_pickle_globals = opt.allow_unknown_pickle_globals;
-    std::unique_ptr<Checkpoint> ck = open_checkpoint(file, open_opt);
-    for (const std::string& w : ck->warnings) warn(file + ": " + w);
-    std::vector<SourceTensor> ema_named;  // EMA weights under their state-dict names
-    const std::vector<SourceTensor>* tensors = &ck->tensors;
+    out.ck = open_checkpoint(file, open_opt);
+    for (const std::string& w : out.ck->warnings) log.warn(file + ": " + w);
+    const std::vector<SourceTensor>* tensors = &out.ck->tensors;
     if (opt.ema) {
-        if (ck->ema_weights.empty())
-            fail(file, ": --ema given but the checkpoint has no callbacks.EMA.ema_weights");
-        if (ck->ema_weights.size() != ck->tensors.size())
-            fail(file, ": callbacks.EMA.ema_weights has ", ck->ema_weights.size(), " tensors but the state dict has ",
-                 ck->tensors.size(), " (EMA weights are mapped to state-dict keys by order)");
-        for (size_t i = 0; i < ck->tensors.size(); ++i) {
-            const SourceTensor& s = ck->tensors[i];
-            SourceTensor e = ck->ema_weights[i];
-            if (e.shape != s.shape)
-                fail(file, ": ema_weights[", i, "] has shape ", shape_string(e.shape), " but state-dict entry ", i,
-                     " (", s.name, ") has shape ", shape_string(s.shape));
-            e.name = s.name;
-            ema_named.push_back(std::move(e));
-        }
-        tensors = &ema_named;
+        out.ema_named = ema_weights_by_state_dict_order(*out.ck, file);
+        tensors = &out.ema_named;
     }
 
-    // ---- 2. renames ----
     std::map<std::string, std::string> renames;
     if (!opt.map_path.empty())
         for (auto& [a, b] : read_map_file(opt.map_path)) renames[a] = b;
-    std::map<std::string, const SourceTensor*> by_canon;
-    std::map<std::string, std::string> original_of;
     for (const SourceTensor& t : *tensors) {
         std::string k = t.name;
         if (auto it = renames.find(k); it != renames.end()) k = it->second;
         k = canonical_source_name(k);
-        if (auto it = original_of.find(k); it != original_of.end())
+        if (auto it = out.original_of.find(k); it != out.original_of.end())
             fail(file, ": tensors ", it->second, " and ", t.name, " both map to ", k);
-        by_canon[k] = &t;
-        original_of[k] = t.name;
+        out.by_canon[k] = &t;
+        out.original_of[k] = t.name;
     }
+}
 
-    // ---- 3. configuration ----
-    nlohmann::json cj;
-    bool have_json = false;
-    const std::string sidecar = file + ".config.json";
-    if (!opt.config_path.empty()) {
-        cj = read_json_file(opt.config_path, "config");
-        rep.config_source = opt.config_path;
-        have_json = true;
-    } else if (file_exists(sidecar)) {
-        cj = read_json_file(sidecar, "config");
-        rep.config_source = sidecar;
-        have_json = true;
-    } else if (ck->config) {
-        cj = *ck->config;
-        rep.config_source = file + (ck->format == "safetensors" ? " __metadata__.config" : " hyper_parameters");
-        have_json = true;
-    }
+// The configuration and where it came from (step 3).
+struct ResolvedConfig {
     ModelConfig cfg;
-    if (have_json) {
-        std::vector<std::string> warnings;
-        cfg = ModelConfig::from_json(cj, rep.config_source, &warnings);
-        for (auto& w : warnings) warn(w);
-        std::vector<std::string> info;
-        if (cj.is_object())
-            for (auto it = cj.begin(); it != cj.end(); ++it) {
-                const std::string& k = it.key();
-                if (k == "seed" || k == "n_tensors" || k == "n_values" || k == "batch" || k == "lr" ||
-                    k.rfind("train_", 0) == 0)
-                    info.push_back(k + "=" + it.value().dump());
-            }
-        say("config: %s\n", rep.config_source.c_str());
-        if (!info.empty()) say("config: informational keys (ignored): %s\n", join(info, " ", 100).c_str());
-    } else {
-        cj = nlohmann::json::object();
-        rep.config_source = "defaults (Florence-2-large / FLOWER)";
-        say("config: none found (no --config, no %s, no %s); using the Florence-2-large / FLOWER defaults\n",
-            sidecar.c_str(), ck->format == "safetensors" ? "__metadata__.config" : "hyper_parameters");
-    }
-    if (!opt.stats_path.empty()) {
-        nlohmann::json sj = read_json_file(opt.stats_path, "stats");
-        if (!sj.is_object()) fail("stats ", opt.stats_path, ": expected a JSON object");
-        static const std::set<std::string> allowed = {"proprio_mean", "proprio_std", "q_min", "q_max", "n_bins",
-                                                      "vocab_V"};
-        for (auto it = sj.begin(); it != sj.end(); ++it)
-            if (!allowed.count(it.key())) warn("stats " + opt.stats_path + ": unknown key '" + it.key() + "' ignored");
-        for (const char* k : {"proprio_mean", "proprio_std"})
-            if (!sj.contains(k)) fail("stats ", opt.stats_path, ": missing key '", k, "'");
-        nlohmann::json merged = cfg.to_json();
-        for (auto it = sj.begin(); it != sj.end(); ++it)
-            if (allowed.count(it.key())) merged[it.key()] = it.value();
-        const size_t n = sj["proprio_mean"].is_array() ? sj["proprio_mean"].size() : 0;
-        if (cj.contains("d_q")) {
-            if (static_cast<int>(n) != cfg.d_q)
-                fail("stats ", opt.stats_path, ": proprio_mean has ", n, " entries but config key d_q = ", cfg.d_q,
-                     " (", rep.config_source, ")");
-        } else {
-            merged["d_q"] = n;
-        }
-        std::string name = cfg.name;
-        cfg = ModelConfig::from_json(merged, "stats " + opt.stats_path, nullptr);
-        cfg.name = name;
-    }
+    nlohmann::json json = nlohmann::json::object();  // as read (empty when none was found): which keys were given
+    bool from_file = false;                          // false: none found, the built-in defaults
+    std::string source;                              // for messages; also ConvertReport::config_source
+};
 
-    // Mode: ThinkProprio iff the checkpoint has selector tensors.
+// Step 3a: --config FILE > <checkpoint>.config.json > safetensors __metadata__.config > Lightning hyper_parameters
+// > the built-in defaults.
+ResolvedConfig read_config(const ConvertOptions& opt, const Checkpoint& ck, Log& log) {
+    const std::string& file = opt.input;
+    const std::string sidecar = file + ".config.json";
+    ResolvedConfig rc;
+    if (!opt.config_path.empty()) {
+        rc.json = read_json_file(opt.config_path, "config");
+        rc.source = opt.config_path;
+        rc.from_file = true;
+    } else if (file_exists(sidecar)) {
+        rc.json = read_json_file(sidecar, "config");
+        rc.source = sidecar;
+        rc.from_file = true;
+    } else if (ck.config) {
+        rc.json = *ck.config;
+        rc.source = file + (ck.format == "safetensors" ? " __metadata__.config" : " hyper_parameters");
+        rc.from_file = true;
+    }
+    if (!rc.from_file) {
+        rc.source = "defaults (Florence-2-large / FLOWER)";
+        log.say("config: none found (no --config, no %s, no %s); using the Florence-2-large / FLOWER defaults\n",
+                sidecar.c_str(), ck.format == "safetensors" ? "__metadata__.config" : "hyper_parameters");
+        return rc;
+    }
+    std::vector<std::string> warnings;
+    rc.cfg = ModelConfig::from_json(rc.json, rc.source, &warnings);
+    for (auto& w : warnings) log.warn(w);
+    std::vector<std::string> info;  // training bookkeeping a config may carry; reported, never used
+    if (rc.json.is_object())
+        for (auto it = rc.json.begin(); it != rc.json.end(); ++it) {
+            const std::string& k = it.key();
+            if (k == "seed" || k == "n_tensors" || k == "n_values" || k == "batch" || k == "lr" ||
+                k.rfind("train_", 0) == 0)
+                info.push_back(k + "=" + it.value().dump());
+        }
+    log.say("config: %s\n", rc.source.c_str());
+    if (!info.empty()) log.say("config: informational keys (ignored): %s\n", join(info, " ", 100).c_str());
+    return rc;
+}
+
+// Step 3b: --stats FILE overrides the proprio statistics (and gives d_q when the config does not).
+void merge_stats(const std::string& stats_path, ResolvedConfig& rc, Log& log) {
+    nlohmann::json sj = read_json_file(stats_path, "stats");
+    if (!sj.is_object()) fail("stats ", stats_path, ": expected a JSON object");
+    static const std::set<std::string> allowed = {"proprio_mean", "proprio_std", "q_min", "q_max", "n_bins",
+                                                  "vocab_V"};
+    for (auto it = sj.begin(); it != sj.end(); ++it)
+        if (!allowed.count(it.key())) log.warn("stats " + stats_path + ": unknown key '" + it.key() + "' ignored");
+    for (const char* k : {"proprio_mean", "proprio_std"})
+        if (!sj.contains(k)) fail("stats ", stats_path, ": missing key '", k, "'");
+    nlohmann::json merged = rc.cfg.to_json();
+    for (auto it = sj.begin(); it != sj.end(); ++it)
+        if (allowed.count(it.key())) merged[it.key()] = it.value();
+    const size_t n = sj["proprio_mean"].is_array() ? sj["proprio_mean"].size() : 0;
+    if (rc.json.contains("d_q")) {
+        if (static_cast<int>(n) != rc.cfg.d_q)
+            fail("stats ", stats_path, ": proprio_mean has ", n, " entries but config key d_q = ", rc.cfg.d_q, " (",
+                 rc.source, ")");
+    } else {
+        merged["d_q"] = n;
+    }
+    const std::string name = rc.cfg.name;
+    rc.cfg = ModelConfig::from_json(merged, "stats " + stats_path, nullptr);
+    rc.cfg.name = name;
+}
+
+// Step 3c: ThinkProprio iff the checkpoint has selector tensors; a config that says otherwise is an error.
+void detect_mode(const SourceTensors& src, const std::string& file, ResolvedConfig& rc) {
     std::vector<std::string> selector_keys;
-    for (auto& [k, t] : by_canon)
+    for (auto& [k, t] : src.by_canon)
         if (k.rfind("selector.", 0) == 0) selector_keys.push_back(k);
-    const bool has_ctx = by_canon.count("selector.ctx_proj.weight") > 0;
-    if (cj.contains("flower_mode")) {
-        if (cfg.flower_mode && !selector_keys.empty())
-            fail("config ", rep.config_source, ": key 'flower_mode' = true contradicts tensor ",
-                 original_of[selector_keys.front()], " in ", file, " (a ThinkProprio checkpoint has selector tensors)");
-        if (!cfg.flower_mode && !has_ctx)
-            fail("config ", rep.config_source, ": key 'flower_mode' = false (ThinkProprio) but tensor "
+    const bool has_ctx = src.by_canon.count("selector.ctx_proj.weight") > 0;
+    if (rc.json.contains("flower_mode")) {
+        if (rc.cfg.flower_mode && !selector_keys.empty())
+            fail("config ", rc.source, ": key 'flower_mode' = true contradicts tensor ",
+                 src.original_of.at(selector_keys.front()), " in ", file,
+                 " (a ThinkProprio checkpoint has selector tensors)");
+        if (!rc.cfg.flower_mode && !has_ctx)
+            fail("config ", rc.source, ": key 'flower_mode' = false (ThinkProprio) but tensor "
                  "selector.ctx_proj.weight is missing from ", file);
     } else {
-        cfg.flower_mode = selector_keys.empty();
+        rc.cfg.flower_mode = selector_keys.empty();
     }
-    cfg.validate(rep.config_source);
-    say("mode: %s\n", cfg.flower_mode ? "FLOWER (no selector tensors)" : "ThinkProprio (selector + proprio tokens)");
-    // The safety shield's motion model (docs/shield.md), stored as thinkproprio.motion.*: CALVIN's unless --motion.
-    const shield::MotionParams motion = opt.motion_path.empty() ? shield::MotionParams{} : shield::load_motion_json(opt.motion_path);
-    if (!opt.motion_path.empty())
-        motion.validate("motion model " + opt.motion_path, cfg.flower_mode ? 0 : cfg.d_q, cfg.action_dim);
-    else if (!cfg.flower_mode && cfg.d_q != 15)
-        warn("motion model: CALVIN's defaults (15-D robot_obs layout) stored for a d_q = " + std::to_string(cfg.d_q) +
-             " model; give --motion FILE.json with this robot's layout");
+}
 
-    // ---- 4. names and shapes ----
-    NameTable table(cfg);
+// The source tensor chosen for each expected tensor (step 4), index for index with NameTable::expected().
+struct Assignment {
+    std::vector<const SourceTensor*> tensor;  // null: absent
+    std::vector<std::string> key;             // as the file names it
+};
+
+// Step 4a: every source key is mapped, a tied alias, dropped, out of the config's range (an error) or unknown (an
+// error unless --allow-unknown); then every required tensor must have a source.
+Assignment classify_source_keys(const NameTable& table, const SourceTensors& src, const ConvertOptions& opt,
+                                const ResolvedConfig& rc, Log& log, ConvertReport& rep) {
+    const std::string& file = opt.input;
     const auto& expected = table.expected();
-    std::vector<const SourceTensor*> assigned(expected.size(), nullptr);
-    std::vector<std::string> assigned_key(expected.size());
+    Assignment as;
+    as.tensor.assign(expected.size(), nullptr);
+    as.key.assign(expected.size(), std::string());
     std::vector<std::string> unknown, out_of_range;
     std::vector<std::pair<int, std::pair<std::string, const SourceTensor*>>> alias_candidates;
-    for (auto& [k, t] : by_canon) {
+    for (auto& [k, t] : src.by_canon) {
+        const std::string& original = src.original_of.at(k);
         NameMatch m = table.classify(k);
         switch (m.kind) {
             case NameMatch::Mapped:
-                assigned[m.expected_index] = t;
-                assigned_key[m.expected_index] = original_of[k];
+                as.tensor[m.expected_index] = t;
+                as.key[m.expected_index] = original;
                 break;
             case NameMatch::Alias:
                 alias_candidates.push_back({m.expected_index, {m.group, t}});
                 break;
             case NameMatch::Dropped:
-                rep.dropped.push_back(original_of[k]);
+                rep.dropped.push_back(original);
                 rep.dropped_groups[m.group]++;
                 break;
             case NameMatch::OutOfRange:
-                out_of_range.push_back(original_of[k] + " (" + m.detail + ")");
+                out_of_range.push_back(original + " (" + m.detail + ")");
                 break;
             case NameMatch::Unknown:
-                unknown.push_back(original_of[k]);
+                unknown.push_back(original);
                 break;
         }
     }
     if (!out_of_range.empty())
-        fail(file, ": tensor ", out_of_range.front(), " contradicts the config (", rep.config_source, ")",
+        fail(file, ": tensor ", out_of_range.front(), " contradicts the config (", rc.source, ")",
              out_of_range.size() > 1 ? "; also " + join(std::vector<std::string>(out_of_range.begin() + 1,
                                                                                 out_of_range.end()), ", ", 5)
                                      : std::string());
-    for (auto& [idx, gt] : alias_candidates) {
-        const SourceTensor* t = gt.second;
-        if (!assigned[idx]) {
-            assigned[idx] = t;
-            assigned_key[idx] = t->name;
-            say("note: using %s as %s (tied alias)\n", t->name.c_str(), expected[idx].source.c_str());
+    // A tied alias stands in for its canonical tensor only when that is absent.
+    for (auto& [idx, group_and_tensor] : alias_candidates) {
+        const auto& [group, t] = group_and_tensor;
+        if (!as.tensor[idx]) {
+            as.tensor[idx] = t;
+            as.key[idx] = t->name;
+            log.say("note: using %s as %s (tied alias)\n", t->name.c_str(), expected[idx].source.c_str());
         } else {
             rep.dropped.push_back(t->name);
-            rep.dropped_groups[gt.first]++;
-            const SourceTensor* c = assigned[idx];
+            rep.dropped_groups[group]++;
+            const SourceTensor* c = as.tensor[idx];
             if (c->dtype == t->dtype && c->shape == t->shape && c->is_contiguous() && t->is_contiguous() &&
                 std::memcmp(c->data, t->data, static_cast<size_t>(c->numel()) * dtype_size(c->dtype)) != 0)
-                warn(file + ": tied alias " + t->name + " differs from " + assigned_key[idx] + "; using the latter");
+                log.warn(file + ": tied alias " + t->name + " differs from " + as.key[idx] + "; using the latter");
         }
     }
     if (!unknown.empty()) {
@@ -416,7 +454,7 @@ ConvertReport convert_checkpoint(const ConvertOptions& opt, std::FILE* log) {
         if (!opt.allow_unknown)
             fail(file, ": ", msg, " (a wrong or newer checkpoint? rename with --map FILE, or drop them with "
                  "--allow-unknown)");
-        warn(file + ": " + msg + "; dropped (--allow-unknown)");
+        log.warn(file + ": " + msg + "; dropped (--allow-unknown)");
         for (auto& k : unknown) {
             rep.dropped.push_back(k);
             rep.dropped_groups["unknown (--allow-unknown)"]++;
@@ -424,41 +462,55 @@ ConvertReport convert_checkpoint(const ConvertOptions& opt, std::FILE* log) {
     }
     std::vector<std::string> missing;
     for (size_t i = 0; i < expected.size(); ++i)
-        if (!assigned[i] && expected[i].required) missing.push_back(expected[i].source + " (" + expected[i].gguf + ")");
+        if (!as.tensor[i] && expected[i].required)
+            missing.push_back(expected[i].source + " (" + expected[i].gguf + ")");
     if (!missing.empty())
         fail(file, ": missing required tensor ", join(missing, ", "),
-             have_json ? " (config " + rep.config_source + ")"
-                       : std::string(" (no configuration found, so the full-size defaults were assumed; pass "
-                                     "--config FILE.json)"));
+             rc.from_file ? " (config " + rc.source + ")"
+                          : std::string(" (no configuration found, so the full-size defaults were assumed; pass "
+                                        "--config FILE.json)"));
+    return as;
+}
 
+// Step 4b: a source tensor's dtype and shape against what the config expects; the error names the config key a
+// wrong dim comes from.
+void check_source_tensor(const SourceTensor& t, const ExpectedTensor& e, const std::string& key,
+                         const std::string& file, const std::string& config_source) {
+    if (!is_float_dtype(t.dtype))
+        fail(file, ": tensor ", key, " has dtype ", dtype_name(t.dtype), "; expected F32, F16, BF16 or F64");
+    if (t.shape == e.shape) return;
+    std::string why;
+    if (t.shape.size() != e.shape.size()) {
+        why = std::to_string(t.shape.size()) + " dims instead of " + std::to_string(e.shape.size());
+    } else {
+        for (size_t d = 0; d < e.shape.size(); ++d)
+            if (t.shape[d] != e.shape[d]) {
+                why = "dim " + std::to_string(d) + " is " + std::to_string(t.shape[d]) + " but " +
+                      (e.dim_from[d].empty() ? std::string("the layout") : "config " + e.dim_from[d]) + " gives " +
+                      std::to_string(e.shape[d]);
+                break;
+            }
+    }
+    fail(file, ": tensor ", key, " has shape ", shape_string(t.shape), ", expected ", shape_string(e.shape), ": ", why,
+         " (config ", config_source, ")");
+}
+
+// Step 4c: one Plan per present tensor, in table order: layout (transposed or not) and storage type. Matrices get
+// --type, the word embedding --embed-type, everything else f32; a block type whose block does not divide the row
+// falls back to f16.
+std::vector<Plan> plan_tensors(const NameTable& table, const Assignment& as, const ConvertOptions& opt,
+                               const std::string& config_source) {
+    const auto& expected = table.expected();
     std::vector<Plan> plans;
     for (size_t i = 0; i < expected.size(); ++i) {
-        if (!assigned[i]) continue;
+        if (!as.tensor[i]) continue;
         const ExpectedTensor& e = expected[i];
-        const SourceTensor& t = *assigned[i];
-        if (!is_float_dtype(t.dtype))
-            fail(file, ": tensor ", assigned_key[i], " has dtype ", dtype_name(t.dtype),
-                 "; expected F32, F16, BF16 or F64");
-        if (t.shape != e.shape) {
-            std::string why;
-            if (t.shape.size() != e.shape.size()) {
-                why = std::to_string(t.shape.size()) + " dims instead of " + std::to_string(e.shape.size());
-            } else {
-                for (size_t d = 0; d < e.shape.size(); ++d)
-                    if (t.shape[d] != e.shape[d]) {
-                        why = "dim " + std::to_string(d) + " is " + std::to_string(t.shape[d]) + " but " +
-                              (e.dim_from[d].empty() ? std::string("the layout") : "config " + e.dim_from[d]) +
-                              " gives " + std::to_string(e.shape[d]);
-                        break;
-                    }
-            }
-            fail(file, ": tensor ", assigned_key[i], " has shape ", shape_string(t.shape), ", expected ",
-                 shape_string(e.shape), ": ", why, " (config ", rep.config_source, ")");
-        }
+        const SourceTensor& t = *as.tensor[i];
+        check_source_tensor(t, e, as.key[i], opt.input, config_source);
         Plan p;
         p.e = &e;
         p.src = &t;
-        p.source_key = assigned_key[i];
+        p.source_key = as.key[i];
         p.transpose = (e.rule->flags & kTranspose) != 0;
         p.out_shape = t.shape;
         if (p.transpose) std::swap(p.out_shape[0], p.out_shape[1]);
@@ -475,57 +527,61 @@ ConvertReport convert_checkpoint(const ConvertOptions& opt, std::FILE* log) {
         }
         plans.push_back(std::move(p));
     }
+    return plans;
+}
 
-    // ---- 5a. measure (parallel over tensors) ----
-    {
-        Progress bar(opt.progress && !opt.quiet, "measuring");
-        std::atomic<size_t> next{0}, done{0};
-        std::mutex mu;
-        std::string error;
-        std::atomic<bool> failed{false};
-        auto worker = [&]() {
-            for (;;) {
-                size_t i = next.fetch_add(1);
-                if (i >= plans.size() || failed) return;
-                try {
-                    measure(plans[i], file, *ck);
-                } catch (const std::exception& e) {
-                    std::lock_guard<std::mutex> lk(mu);
-                    if (!failed.exchange(true)) error = e.what();
-                    return;
-                }
-                std::lock_guard<std::mutex> lk(mu);
-                bar.update(done.fetch_add(1) + 1, plans.size());
+// Step 5a: measure() every plan, tensors spread dynamically over up to 4 threads of a ThreadPool (each result
+// depends only on its tensor, so the order does not matter). The first failure stops the others.
+void measure_all(std::vector<Plan>& plans, const std::string& file, const Checkpoint& ck, bool progress) {
+    Progress bar(progress, "measuring");
+    std::atomic<size_t> next{0}, done{0};
+    std::atomic<bool> failed{false};
+    std::mutex bar_mu;
+    const int n_threads = static_cast<int>(std::max(1u, std::min(4u, std::thread::hardware_concurrency())));
+    ThreadPool pool(n_threads);
+    pool.parallel_for(n_threads, [&](int64_t, int64_t, int) {
+        for (size_t i = next.fetch_add(1); i < plans.size() && !failed; i = next.fetch_add(1)) {
+            try {
+                measure(plans[i], file, ck);
+            } catch (...) {
+                failed = true;
+                throw;  // parallel_for re-throws it once every worker has returned
             }
-        };
-        unsigned nt = std::max(1u, std::min(4u, std::thread::hardware_concurrency()));
-        std::vector<std::thread> th;
-        for (unsigned k = 1; k < nt; ++k) th.emplace_back(worker);
-        worker();
-        for (auto& x : th) x.join();
-        if (failed) throw Error(error);
-    }
+            std::lock_guard<std::mutex> lk(bar_mu);
+            bar.update(done.fetch_add(1) + 1, plans.size());
+        }
+    });
+}
 
-    // ---- tokenizer ----
-    std::string tok_path = opt.tokenizer_path;
-    if (tok_path.empty()) {
-        std::filesystem::path beside = std::filesystem::path(file).parent_path() / "tokenizer.json";
-        if (!file_exists(beside.string()))
-            fail("tokenizer: none given and no tokenizer.json beside the checkpoint (looked for --tokenizer, then ",
-                 beside.string(), "); pass --tokenizer PATH/tokenizer.json (Florence-2-large's)");
-        tok_path = beside.string();
-    } else if (!file_exists(tok_path)) {
-        fail("tokenizer ", tok_path, ": no such file (from --tokenizer)");
+// --tokenizer, else tokenizer.json beside the checkpoint.
+std::string find_tokenizer(const ConvertOptions& opt) {
+    if (!opt.tokenizer_path.empty()) {
+        if (!file_exists(opt.tokenizer_path))
+            fail("tokenizer ", opt.tokenizer_path, ": no such file (from --tokenizer)");
+        return opt.tokenizer_path;
     }
-    TokenizerData tok = import_florence_tokenizer(tok_path, cfg.vocab_rows);
+    std::filesystem::path beside = std::filesystem::path(opt.input).parent_path() / "tokenizer.json";
+    if (!file_exists(beside.string()))
+        fail("tokenizer: none given and no tokenizer.json beside the checkpoint (looked for --tokenizer, then ",
+             beside.string(), "); pass --tokenizer PATH/tokenizer.json (Florence-2-large's)");
+    return beside.string();
+}
+
+int64_t flow_token_id(const TokenizerData& tok, const std::string& tok_path) {
     int64_t flow_id = -1;
     for (size_t i = 0; i < tok.tokens.size(); ++i)
         if (tok.tokens[i] == "<Flow>") flow_id = static_cast<int64_t>(i);
     if (flow_id < 0) fail("tokenizer ", tok_path, ": no <Flow> token after import");
+    return flow_id;
+}
 
-    // ---- 5b. write ----
-    GGUFWriter w;
-    std::string stem = std::filesystem::path(file).stem().string();
+// Step 5b: the file's metadata (docs/gguf-layout.md): general.*, the config, the motion model, the prompt, the
+// source, the dropped keys, the per-tensor conversion errors and the tokenizer.
+void write_metadata(GGUFWriter& w, const ConvertOptions& opt, const Checkpoint& ck, const ModelConfig& cfg,
+                    const shield::MotionParams& motion, const TokenizerData& tok, int64_t flow_id,
+                    const std::vector<Plan>& plans, const std::vector<std::string>& dropped) {
+    const std::string& file = opt.input;
+    const std::string stem = std::filesystem::path(file).stem().string();
     w.set("general.architecture", GGUFValue::str("thinkproprio"));
     w.set("general.name", GGUFValue::str(cfg.name.empty() ? stem : cfg.name));
     w.set("general.quantization_version", GGUFValue::u32(2));
@@ -534,26 +590,30 @@ ConvertReport convert_checkpoint(const ConvertOptions& opt, std::FILE* log) {
     shield::write_motion_gguf(w, motion);
     w.set("thinkproprio.prompt_template", GGUFValue::str(kPromptTemplate));
     w.set("thinkproprio.flow_token_id", GGUFValue::u32(static_cast<uint32_t>(flow_id)));
-    w.set("thinkproprio.source", GGUFValue::str(file + " (" + ck->format + (opt.ema ? ", EMA weights" : "") + ")"));
-    w.set("thinkproprio.dropped", GGUFValue::arr_str(rep.dropped));
-    {
-        std::vector<std::string> names;
-        std::vector<float> rmse, mx;
-        for (const Plan& p : plans) {
-            names.push_back(p.e->gguf);
-            rmse.push_back(static_cast<float>(p.rel_rmse));
-            mx.push_back(static_cast<float>(p.rel_max));
-        }
-        w.set("thinkproprio.quant.names", GGUFValue::arr_str(names));
-        w.set("thinkproprio.quant.rmse", GGUFValue::arr_f32(rmse));
-        w.set("thinkproprio.quant.max_abs", GGUFValue::arr_f32(mx));
+    w.set("thinkproprio.source", GGUFValue::str(file + " (" + ck.format + (opt.ema ? ", EMA weights" : "") + ")"));
+    w.set("thinkproprio.dropped", GGUFValue::arr_str(dropped));
+    std::vector<std::string> names;
+    std::vector<float> rmse, mx;
+    for (const Plan& p : plans) {
+        names.push_back(p.e->gguf);
+        rmse.push_back(static_cast<float>(p.rel_rmse));
+        mx.push_back(static_cast<float>(p.rel_max));
     }
+    w.set("thinkproprio.quant.names", GGUFValue::arr_str(names));
+    w.set("thinkproprio.quant.rmse", GGUFValue::arr_f32(rmse));
+    w.set("thinkproprio.quant.max_abs", GGUFValue::arr_f32(mx));
     tok.write_gguf(w);
+}
 
+// Step 5c: every planned tensor, converted when the writer streams it (second pass over the data). Returns the
+// number of elements.
+int64_t add_source_tensors(GGUFWriter& w, const std::vector<Plan>& plans, const std::string& file,
+                           const Checkpoint& ck) {
+    int64_t n_params = 0;
     for (const Plan& p : plans) {
         std::vector<int64_t> dims(p.out_shape.rbegin(), p.out_shape.rend());
         const Plan* pp = &p;
-        const Checkpoint* ckp = ck.get();
+        const Checkpoint* ckp = &ck;
         w.add_tensor(p.e->gguf, p.type, dims, [pp, &file, ckp](uint8_t* dst, size_t nbytes) {
             std::vector<float> v = load_values(*pp, file, *ckp);
             const size_t need = ggml_row_size(pp->type, pp->out_shape.back()) *
@@ -563,24 +623,77 @@ ConvertReport convert_checkpoint(const ConvertOptions& opt, std::FILE* log) {
         });
         int64_t n = 1;
         for (int64_t d : p.out_shape) n *= d;
-        rep.n_params += n;
+        n_params += n;
     }
+    return n_params;
+}
 
+// Step 5d: the pre.* tables (converter/precompute.h), computed from the source values. Returns how many.
+size_t add_precomputed(GGUFWriter& w, const ModelConfig& cfg, const std::vector<Plan>& plans, const std::string& file,
+                       const Checkpoint& ck) {
     std::map<std::string, const Plan*> plan_by_gguf;
     for (const Plan& p : plans) plan_by_gguf[p.e->gguf] = &p;
     const size_t before = w.n_tensors();
     auto get_f32 = [&](const std::string& gguf_name) -> std::vector<float> {
         auto it = plan_by_gguf.find(gguf_name);
         if (it == plan_by_gguf.end()) return {};
-        return load_values(*it->second, file, *ck);
+        return load_values(*it->second, file, ck);
     };
     add_precomputed_tables(cfg, get_f32, w);
-    rep.n_precomputed = w.n_tensors() - before;
+    return w.n_tensors() - before;
+}
 
-    Progress wbar(opt.progress && !opt.quiet, "writing");
-    w.write(opt.output, [&](size_t i, size_t n) { wbar.update(i, n); });
+}  // namespace
 
-    // ---- report ----
+ConvertReport convert_checkpoint(const ConvertOptions& opt, std::FILE* log_file) {
+    const auto t0 = std::chrono::steady_clock::now();
+    ConvertReport rep;
+    Log log(log_file, opt.quiet, rep);
+    if (opt.input.empty()) fail("convert: no input checkpoint");
+    if (opt.output.empty()) fail("convert: no --out file");
+    const std::string& file = opt.input;
+    check_output_folder(opt.output);
+
+    // 1-2. the checkpoint's tensors under canonical names
+    SourceTensors src;
+    read_source_tensors(opt, log, src);
+
+    // 3. configuration, statistics, mode, motion model
+    ResolvedConfig rc = read_config(opt, *src.ck, log);
+    rep.config_source = rc.source;
+    if (!opt.stats_path.empty()) merge_stats(opt.stats_path, rc, log);
+    detect_mode(src, file, rc);
+    const ModelConfig& cfg = rc.cfg;
+    cfg.validate(rc.source);
+    log.say("mode: %s\n",
+            cfg.flower_mode ? "FLOWER (no selector tensors)" : "ThinkProprio (selector + proprio tokens)");
+    // The safety shield's motion model (docs/shield.md), stored as thinkproprio.motion.*: CALVIN's unless --motion.
+    const shield::MotionParams motion =
+        opt.motion_path.empty() ? shield::MotionParams{} : shield::load_motion_json(opt.motion_path);
+    if (!opt.motion_path.empty())
+        motion.validate("motion model " + opt.motion_path, cfg.flower_mode ? 0 : cfg.d_q, cfg.action_dim);
+    else if (!cfg.flower_mode && cfg.d_q != 15)
+        log.warn("motion model: CALVIN's defaults (15-D robot_obs layout) stored for a d_q = " +
+                 std::to_string(cfg.d_q) + " model; give --motion FILE.json with this robot's layout");
+
+    // 4. names, shapes, types
+    NameTable table(cfg);
+    const Assignment as = classify_source_keys(table, src, opt, rc, log, rep);
+    std::vector<Plan> plans = plan_tensors(table, as, opt, rc.source);
+
+    // 5. measure (first pass), then write (second pass)
+    measure_all(plans, file, *src.ck, opt.progress && !opt.quiet);
+    const std::string tok_path = find_tokenizer(opt);
+    const TokenizerData tok = import_florence_tokenizer(tok_path, cfg.vocab_rows);
+    const int64_t flow_id = flow_token_id(tok, tok_path);
+    GGUFWriter w;
+    write_metadata(w, opt, *src.ck, cfg, motion, tok, flow_id, plans, rep.dropped);
+    rep.n_params = add_source_tensors(w, plans, file, *src.ck);
+    rep.n_precomputed = add_precomputed(w, cfg, plans, file, *src.ck);
+    Progress write_bar(opt.progress && !opt.quiet, "writing");
+    w.write(opt.output, [&](size_t i, size_t n) { write_bar.update(i, n); });
+
+    // the report (tools/convert.cpp prints it)
     rep.cfg = cfg;
     for (const Plan& p : plans)
         rep.tensors.push_back(ConvertedTensor{p.e->gguf, p.source_key, p.type, p.out_shape, p.rel_rmse, p.rel_max,
@@ -593,50 +706,6 @@ ConvertReport convert_checkpoint(const ConvertOptions& opt, std::FILE* log) {
     }
     rep.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
     rep.peak_rss_mib = peak_rss_mib();
-
-    if (!opt.quiet && log) {
-        if (!rep.dropped.empty()) {
-            std::vector<std::string> g;
-            for (auto& [k, n] : rep.dropped_groups) g.push_back(k + " " + std::to_string(n));
-            std::fprintf(log, "dropped %zu source tensors inference never uses: %s\n", rep.dropped.size(),
-                         join(g, ", ", 100).c_str());
-        }
-        for (const auto& t : rep.tensors)
-            if (!t.fallback.empty()) std::fprintf(log, "fallback: %s: %s\n", t.gguf.c_str(), t.fallback.c_str());
-        // Quantization error of non-f32 tensors: per type in the default mode, per tensor with --verbose.
-        std::map<std::string, std::vector<const ConvertedTensor*>> by_type;
-        for (const auto& t : rep.tensors)
-            if (t.type != GGMLType::F32) by_type[ggml_type_name(t.type)].push_back(&t);
-        if (!by_type.empty()) {
-            if (opt.verbose) {
-                std::fprintf(log, "%-40s %-5s %-16s %10s %10s\n", "tensor", "type", "shape", "rel_rmse", "rel_max");
-                for (const auto& t : rep.tensors)
-                    if (t.type != GGMLType::F32)
-                        std::fprintf(log, "%-40s %-5s %-16s %10.3e %10.3e\n", t.gguf.c_str(), ggml_type_name(t.type),
-                                     shape_string(t.shape).c_str(), t.rel_rmse, t.rel_max_abs);
-            } else {
-                std::fprintf(log, "%-6s %7s %12s %12s  %s\n", "type", "tensors", "mean_rmse", "worst_rmse",
-                             "worst tensor (rel_max)");
-                for (auto& [ty, list] : by_type) {
-                    double sum = 0;
-                    const ConvertedTensor* worst = list.front();
-                    for (auto* t : list) {
-                        sum += t->rel_rmse;
-                        if (t->rel_rmse > worst->rel_rmse) worst = t;
-                    }
-                    std::fprintf(log, "%-6s %7zu %12.3e %12.3e  %s (%.3e)\n", ty.c_str(), list.size(),
-                                 sum / list.size(), worst->rel_rmse, worst->gguf.c_str(), worst->rel_max_abs);
-                }
-            }
-        }
-        const size_t n_all = rep.tensors.size() + rep.n_precomputed;
-        std::fprintf(log,
-                     "convert: wrote %s: %zu tensors (%zu + %zu precomputed), %lld params, %.1f MiB, %.2f bits/weight, "
-                     "%.1f s, peak RSS %.0f MiB\n",
-                     opt.output.c_str(), n_all, rep.tensors.size(), rep.n_precomputed,
-                     static_cast<long long>(rep.n_params), rep.bytes / 1048576.0,
-                     rep.n_params ? rep.bytes * 8.0 / rep.n_params : 0.0, rep.seconds, rep.peak_rss_mib);
-    }
     return rep;
 }
 

@@ -6,11 +6,14 @@
 //   3. configuration: --config FILE > <checkpoint>.config.json > safetensors __metadata__.config > Lightning
 //      hyper_parameters; defaults for missing keys; unknown keys are warnings; informational keys are reported;
 //      then --stats FILE overrides the proprio statistics; mode = ThinkProprio iff selector.* tensors exist
-//      (a config that says otherwise is an error)
+//      (a config that says otherwise is an error); the safety shield's motion model: --motion FILE, else CALVIN's
 //   4. classify every source key (mapped / alias / dropped / error), check every tensor's shape against the config
 //      (errors name the config key), require every required tensor
-//   5. measure every tensor's conversion error (first pass over the data; values must be finite), then write the
-//      GGUF file streaming tensor by tensor from the mapping (second pass), with the precomputed pre.* tables
+//   4b. plan each tensor's layout and storage type (--type for matrices, --embed-type for the word embedding, f32
+//      otherwise; f16 when a block type's block does not divide the row)
+//   5. measure every tensor's conversion error (first pass over the data; values must be finite; up to 4 threads),
+//      then write the GGUF file streaming tensor by tensor from the mapping (second pass), with the metadata, the
+//      tokenizer and the precomputed pre.* tables
 // Every error is a tp::Error naming the file and the tensor or key; no output (and no temporary) file is left behind.
 #pragma once
 #include <cstdint>
@@ -69,8 +72,9 @@ struct ConvertReport {
 
 GGMLType convert_type_from_name(const std::string& name);  // f32 f16 bf16 q8_0 q4_0; throws naming the text
 
-// Runs the pipeline. Messages (warnings, the tables, the summary) go to `log` unless opt.quiet; the progress bar
-// goes to stderr when opt.progress.
+// Runs the pipeline, one function per step above (converter/convert.cpp). The run's messages (where the config
+// came from, the mode, tied aliases, warnings) go to `log` unless opt.quiet; the progress bars go to stderr when
+// opt.progress. The tables and the summary are the caller's to print from the report (tools/convert.cpp does).
 ConvertReport convert_checkpoint(const ConvertOptions& opt, std::FILE* log);
 
 }  // namespace tp

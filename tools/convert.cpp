@@ -5,13 +5,62 @@
 #include <unistd.h>
 
 #include <cstdio>
+#include <map>
 #include <string>
+#include <vector>
 
 #include "base/error.h"
 #include "converter/convert.h"
 #include "tools/command.h"
 
 namespace {
+
+// The report's tables and summary line, printed after the conversion (convert_checkpoint itself prints only the
+// messages of the run: the config source, the mode, tied aliases, warnings).
+void print_report(const tp::ConvertReport& rep, const tp::ConvertOptions& opt, std::FILE* out) {
+    using tp::ConvertedTensor;
+    using tp::GGMLType;
+    if (!rep.dropped.empty()) {
+        std::string groups;
+        for (auto& [k, n] : rep.dropped_groups) groups += (groups.empty() ? "" : ", ") + k + " " + std::to_string(n);
+        std::fprintf(out, "dropped %zu source tensors inference never uses: %s\n", rep.dropped.size(), groups.c_str());
+    }
+    for (const auto& t : rep.tensors)
+        if (!t.fallback.empty()) std::fprintf(out, "fallback: %s: %s\n", t.gguf.c_str(), t.fallback.c_str());
+    // Quantization error of non-f32 tensors: per type in the default mode, per tensor with --verbose.
+    std::map<std::string, std::vector<const ConvertedTensor*>> by_type;
+    for (const auto& t : rep.tensors)
+        if (t.type != GGMLType::F32) by_type[tp::ggml_type_name(t.type)].push_back(&t);
+    if (!by_type.empty()) {
+        if (opt.verbose) {
+            std::fprintf(out, "%-40s %-5s %-16s %10s %10s\n", "tensor", "type", "shape", "rel_rmse", "rel_max");
+            for (const auto& t : rep.tensors)
+                if (t.type != GGMLType::F32)
+                    std::fprintf(out, "%-40s %-5s %-16s %10.3e %10.3e\n", t.gguf.c_str(), tp::ggml_type_name(t.type),
+                                 tp::shape_string(t.shape).c_str(), t.rel_rmse, t.rel_max_abs);
+        } else {
+            std::fprintf(out, "%-6s %7s %12s %12s  %s\n", "type", "tensors", "mean_rmse", "worst_rmse",
+                         "worst tensor (rel_max)");
+            for (auto& [ty, list] : by_type) {
+                double sum = 0;
+                const ConvertedTensor* worst = list.front();
+                for (auto* t : list) {
+                    sum += t->rel_rmse;
+                    if (t->rel_rmse > worst->rel_rmse) worst = t;
+                }
+                std::fprintf(out, "%-6s %7zu %12.3e %12.3e  %s (%.3e)\n", ty.c_str(), list.size(), sum / list.size(),
+                             worst->rel_rmse, worst->gguf.c_str(), worst->rel_max_abs);
+            }
+        }
+    }
+    const size_t n_all = rep.tensors.size() + rep.n_precomputed;
+    std::fprintf(out,
+                 "convert: wrote %s: %zu tensors (%zu + %zu precomputed), %lld params, %.1f MiB, %.2f bits/weight, "
+                 "%.1f s, peak RSS %.0f MiB\n",
+                 opt.output.c_str(), n_all, rep.tensors.size(), rep.n_precomputed,
+                 static_cast<long long>(rep.n_params), rep.bytes / 1048576.0,
+                 rep.n_params ? rep.bytes * 8.0 / rep.n_params : 0.0, rep.seconds, rep.peak_rss_mib);
+}
 
 int run_convert(int argc, char** argv) {
     CLI::App app{"Convert a FLOWER / ThinkProprio checkpoint (.safetensors, .ckpt, .pt, .pth) to GGUF",
@@ -48,7 +97,8 @@ int run_convert(int argc, char** argv) {
     opt.type = tp::convert_type_from_name(type);
     opt.embed_type = tp::convert_type_from_name(embed_type);
     opt.progress = ::isatty(2) != 0;
-    tp::convert_checkpoint(opt, stdout);
+    const tp::ConvertReport rep = tp::convert_checkpoint(opt, stdout);
+    if (!opt.quiet) print_report(rep, opt, stdout);
     return 0;
 }
 
