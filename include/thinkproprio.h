@@ -33,7 +33,9 @@ typedef enum {
 
 const char* tp_status_string(tp_status status);
 
-/* Log messages (level 0 = info, 1 = warning, 2 = error). NULL restores the default (stderr for warnings and errors). */
+/* Log messages. Every message today is an error (level 2): one per failing call, the text tp_last_error() then
+ * returns; levels 0 (info) and 1 (warning) are reserved and not emitted yet, so a callback should accept any level.
+ * NULL restores the default (each message printed to stderr). */
 typedef void (*tp_log_callback)(int level, const char* message, void* user_data);
 void tp_set_log_callback(tp_log_callback callback, void* user_data);
 

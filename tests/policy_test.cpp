@@ -2,7 +2,10 @@
 #include <cmath>
 #include <cstring>
 #include <limits>
+#include <string>
 #include <thread>
+#include <utility>
+#include <vector>
 
 #include <gtest/gtest.h>
 #include <nlohmann/json.hpp>
@@ -396,6 +399,24 @@ TEST(Prompt, MultiLineInstructionsReachTheModelAsFlowerBuildsThem) {
     EXPECT_NE(predict("push the red block\tto the left"), plain);  // a tab inside a line is kept: another prompt
     tp_context_free(ctx);
     tp_model_free(cm);
+}
+
+// The log callback's contract (include/thinkproprio.h): one level-2 message per failing call, the text
+// tp_last_error() returns; nothing for a call that succeeds.
+TEST(CApi, LogCallbackGetsEachFailureAtLevelTwo) {
+    static std::vector<std::pair<int, std::string>> logged;
+    logged.clear();
+    tp_set_log_callback([](int level, const char* msg, void*) { logged.emplace_back(level, msg); }, nullptr);
+    tp_model* model = nullptr;
+    EXPECT_EQ(tp_model_load("/nonexistent/model.gguf", tp_model_default_params(), &model), TP_ERR_MODEL);
+    ASSERT_EQ(logged.size(), 1u);
+    EXPECT_EQ(logged[0].first, 2);
+    EXPECT_EQ(logged[0].second, std::string(tp_last_error(nullptr)));
+    logged.clear();
+    ASSERT_EQ(tp_model_load(fixture().gguf.c_str(), tp_model_default_params(), &model), TP_OK);
+    EXPECT_TRUE(logged.empty()) << logged.front().second;
+    tp_model_free(model);
+    tp_set_log_callback(nullptr, nullptr);
 }
 
 TEST(CApi, PredictsAndReportsErrors) {
