@@ -182,7 +182,7 @@ void flow_velocity(const Model& m, const ActionContext& ctx, const TimeCondition
         }
         for (size_t i = 0; i < TA; ++i) s.queries[i] *= scale;
         multi_head_attention(s.queries.data(), s.keys.data(), s.values.data(), T, T, heads, hd, true,
-                             s.attn_out.data(), s.scores, pool);
+                             s.attn_out.data(), s.attn_workspace, pool);
         linear(s.attn_out.data(), T, k.sa_out, nullptr, s.branch.data(), pool);
         for (int t = 0; t < T; ++t)
             for (int i = 0; i < A; ++i) s.x[t * A + i] += gate_msa[i] * s.branch[t * A + i];
@@ -193,7 +193,7 @@ void flow_velocity(const Model& m, const ActionContext& ctx, const TimeCondition
         rms_norm_to(s.queries.data(), s.queries.data(), head_rows, hd, k.ca_q_norm.f32(), c.eps_rms);
         for (size_t i = 0; i < TA; ++i) s.queries[i] *= scale;
         multi_head_attention(s.queries.data(), ctx.keys[b].data(), ctx.vals[b].data(), T, ctx.n_tokens, heads, hd,
-                             false, s.attn_out.data(), s.scores, pool);
+                             false, s.attn_out.data(), s.attn_workspace, pool);
         linear(s.attn_out.data(), T, k.ca_out, nullptr, s.branch.data(), pool);
         add_inplace(s.x.data(), s.branch.data(), static_cast<int64_t>(TA));
 

@@ -44,7 +44,7 @@ struct ActionScratch {
     std::vector<float> queries, keys, values;  // self-attention's (keys and values) and both attentions' queries
     std::vector<float> attn_out;    // an attention's head outputs, before its output projection
     std::vector<float> gate, up;    // the SwiGLU MLP's two projections [T, dit_mlp_hidden]
-    std::vector<float> scores;      // multi_head_attention's score rows
+    std::vector<float> attn_workspace;  // multi_head_attention's per-worker scores and gathered head slices
 };
 
 // v = f(z, t): z and v are [act_window, action_dim].

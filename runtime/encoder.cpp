@@ -9,14 +9,14 @@
 namespace tp {
 
 void multi_head_attention(const float* q, const float* k, const float* v, int nq, int nk, int heads, int hd,
-                          bool causal, float* out, std::vector<float>& scores, ThreadPool* pool) {
+                          bool causal, float* out, std::vector<float>& workspace, ThreadPool* pool) {
     const int W = heads * hd;
     const int n_workers = pool ? pool->size() : 1;
     // Per worker: scores nq x nk, and the head's q, k (rows) and v^T gathered contiguous for the matmul kernel.
     const size_t per_worker = static_cast<size_t>(nq) * nk + static_cast<size_t>(nq) * hd + 2 * static_cast<size_t>(nk) * hd;
-    scores.resize(static_cast<size_t>(n_workers) * per_worker);
+    workspace.resize(static_cast<size_t>(n_workers) * per_worker);
     auto task = [&](int64_t begin, int64_t end, int worker) {
-        float* S = &scores[static_cast<size_t>(worker) * per_worker];
+        float* S = &workspace[static_cast<size_t>(worker) * per_worker];
         float* qh = S + static_cast<size_t>(nq) * nk;
         float* kh = qh + static_cast<size_t>(nq) * hd;
         float* vt = kh + static_cast<size_t>(nk) * hd;
@@ -54,8 +54,8 @@ void encoder_forward(const Model& m, float* x, int N, EncoderScratch& s, ThreadP
     s.q.resize(nd);
     s.k.resize(nd);
     s.v.resize(nd);
-    s.attn.resize(nd);
-    s.t0.resize(nd);
+    s.attn_out.resize(nd);
+    s.branch.resize(nd);
     s.hidden.resize(static_cast<size_t>(N) * F);
     const float scale = 1.0f / std::sqrt(static_cast<float>(hd));
     for (const EncoderLayerWeights& L : m.text.layers) {
@@ -63,14 +63,15 @@ void encoder_forward(const Model& m, float* x, int N, EncoderScratch& s, ThreadP
         for (size_t i = 0; i < nd; ++i) s.q[i] *= scale;  // HF BART scales q after the projection (bias included)
         linear(x, N, L.k_w, &L.k_b, s.k.data(), pool);
         linear(x, N, L.v_w, &L.v_b, s.v.data(), pool);
-        multi_head_attention(s.q.data(), s.k.data(), s.v.data(), N, N, heads, hd, false, s.attn.data(), s.scores, pool);
-        linear(s.attn.data(), N, L.out_w, &L.out_b, s.t0.data(), pool);
-        add_inplace(x, s.t0.data(), static_cast<int64_t>(nd));
+        multi_head_attention(s.q.data(), s.k.data(), s.v.data(), N, N, heads, hd, false, s.attn_out.data(),
+                             s.attn_workspace, pool);
+        linear(s.attn_out.data(), N, L.out_w, &L.out_b, s.branch.data(), pool);
+        add_inplace(x, s.branch.data(), static_cast<int64_t>(nd));
         layer_norm(x, N, D, L.attn_norm_w.f32(), L.attn_norm_b.f32(), c.eps_ln);
         linear(x, N, L.up_w, &L.up_b, s.hidden.data(), pool);
         gelu_erf(s.hidden.data(), static_cast<int64_t>(N) * F);
-        linear(s.hidden.data(), N, L.down_w, &L.down_b, s.t0.data(), pool);
-        add_inplace(x, s.t0.data(), static_cast<int64_t>(nd));
+        linear(s.hidden.data(), N, L.down_w, &L.down_b, s.branch.data(), pool);
+        add_inplace(x, s.branch.data(), static_cast<int64_t>(nd));
         layer_norm(x, N, D, L.ffn_norm_w.f32(), L.ffn_norm_b.f32(), c.eps_ln);
     }
 }

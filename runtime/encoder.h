@@ -8,16 +8,22 @@
 
 namespace tp {
 
+// encoder_forward's buffers (sized on first use, reused). [N, D] unless said otherwise.
 struct EncoderScratch {
-    std::vector<float> q, k, v, attn, t0, hidden, scores;
+    std::vector<float> q, k, v;         // a layer's attention projections (q pre-scaled)
+    std::vector<float> attn_out;        // the attention's head outputs, before its output projection
+    std::vector<float> branch;          // a sublayer's output, before it is added to x
+    std::vector<float> hidden;          // the MLP's hidden layer [N, text_ffn]
+    std::vector<float> attn_workspace;  // multi_head_attention's per-worker scores and gathered head slices
 };
 
 // x: [N, D] input sequence (before positions); replaced by the encoder output.
 void encoder_forward(const Model& m, float* x, int N, EncoderScratch& s, ThreadPool* pool);
 
 // Multi-head softmax attention over rows: q [nq, heads*hd] (pre-scaled), k/v [nk, heads*hd], out [nq, heads*hd].
-// causal: query i sees keys j <= i. Parallel over heads; deterministic for any thread count.
+// causal: query i sees keys j <= i. Parallel over heads; deterministic for any thread count. workspace: per worker,
+// the scores [nq, nk] and the head's q, k and v^T gathered contiguous (resized here).
 void multi_head_attention(const float* q, const float* k, const float* v, int nq, int nk, int heads, int hd,
-                          bool causal, float* out, std::vector<float>& scores, ThreadPool* pool);
+                          bool causal, float* out, std::vector<float>& workspace, ThreadPool* pool);
 
 }  // namespace tp
