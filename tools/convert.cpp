@@ -1,7 +1,7 @@
 // thinkproprio convert IN --out MODEL.gguf [--type f32|f16|bf16|q8_0|q4_0] [--embed-type f32|f16|bf16|q8_0|q4_0]
-//     [--config FILE.json] [--stats FILE.json] [--tokenizer tokenizer.json] [--map FILE] [--ema] [--allow-unknown]
-//     [--verbose] [--quiet]
-// See converter/convert.h for the pipeline and docs/gguf-layout.md for the output.
+//     [--config FILE.json] [--stats FILE.json] [--tokenizer tokenizer.json] [--map FILE] [--motion FILE.json] [--ema]
+//     [--allow-unknown] [--allow-unknown-pickle-globals] [--verbose] [--quiet]
+// See converter/convert.h for the pipeline and docs/gguf-layout.md for the output; this file prints the report.
 #include <unistd.h>
 
 #include <cstdio>
