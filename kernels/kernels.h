@@ -8,6 +8,7 @@
 #include <string>
 
 #include "formats/ggml_types.h"
+#include "kernels/function_ref.h"
 
 namespace tp {
 
@@ -41,7 +42,8 @@ public:
     // fn(begin, end, worker_index). Blocks until all chunks are done. Exceptions in fn are re-thrown here (the
     // lowest chunk's, after every chunk has finished). n <= 0 calls nothing; n < size() uses n workers. Called from
     // inside one of this pool's own chunks it runs the chunks inline, in order; concurrent callers are serialised.
-    void parallel_for(int64_t n, const std::function<void(int64_t, int64_t, int)>& fn);
+    // fn is a non-owning reference (a lambda converts to it without allocating).
+    void parallel_for(int64_t n, FunctionRef<void(int64_t, int64_t, int)> fn);
 
 private:
     struct Impl;

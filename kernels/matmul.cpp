@@ -283,7 +283,7 @@ struct Range {
 };
 inline Range split(int64_t units, int parts, int i) { return {units * i / parts, units * (i + 1) / parts}; }
 
-void run_tasks(ThreadPool* pool, int tasks, const std::function<void(int64_t, int64_t, int)>& fn) {
+void run_tasks(ThreadPool* pool, int tasks, FunctionRef<void(int64_t, int64_t, int)> fn) {
     if (tasks <= 1 || !pool) {
         fn(0, tasks, 0);
         return;

@@ -59,7 +59,7 @@ struct ThreadPool::Impl {
     std::atomic<bool> stop{false};  // set before the generation bump that announces it
 
     // The job being run (valid while pending > 0 for this generation).
-    const std::function<void(int64_t, int64_t, int)>* fn = nullptr;
+    const FunctionRef<void(int64_t, int64_t, int)>* fn = nullptr;
     int64_t n = 0;
     int parts = 0;
     std::vector<std::exception_ptr> errors;
@@ -140,7 +140,7 @@ ThreadPool::~ThreadPool() {
     delete impl_;
 }
 
-void ThreadPool::parallel_for(int64_t n, const std::function<void(int64_t, int64_t, int)>& fn) {
+void ThreadPool::parallel_for(int64_t n, FunctionRef<void(int64_t, int64_t, int)> fn) {
     if (n <= 0) return;
     const int parts = int(n < n_threads_ ? n : n_threads_);
     // Single chunk, or called from inside one of this pool's chunks: run the same chunks here, in order.
