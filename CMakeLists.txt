@@ -16,7 +16,8 @@ find_package(Eigen3 3.3 REQUIRED NO_MODULE)
 find_package(OpenCV 4 REQUIRED COMPONENTS core imgproc imgcodecs)
 find_package(nlohmann_json 3 REQUIRED)
 find_package(CLI11 REQUIRED)
-find_package(SUNDIALS 6 REQUIRED COMPONENTS arkode cvode nvecserial sunnonlinsolfixedpoint)
+find_package(SUNDIALS 6 REQUIRED COMPONENTS arkode cvode nvecserial sunnonlinsolfixedpoint sunlinsoldense
+  sunmatrixdense)
 find_package(ccd REQUIRED)
 find_package(GTest REQUIRED)
 
@@ -91,9 +92,12 @@ tp_add_layer(base)
 tp_add_layer(formats   PACKAGES nlohmann_json::nlohmann_json)
 tp_add_layer(shield    PACKAGES nlohmann_json::nlohmann_json ccd)  # safety shield: scene, motion model, libccd checks
 tp_add_layer(kernels   PACKAGES Threads::Threads)
-tp_add_layer(runtime   PACKAGES nlohmann_json::nlohmann_json Eigen3::Eigen ${OpenCV_LIBS} SUNDIALS::arkode
-                                SUNDIALS::cvode SUNDIALS::nvecserial SUNDIALS::sunnonlinsolfixedpoint ccd)
+tp_add_layer(runtime   PACKAGES nlohmann_json::nlohmann_json Eigen3::Eigen ${OpenCV_LIBS} ccd)
 target_include_directories(tp_runtime PUBLIC ${OpenCV_INCLUDE_DIRS})
+# SUNDIALS: only runtime/samplers/sundials.cpp uses it (tests/sampler_test.cpp checks that no other file includes
+# it); PRIVATE, so nothing above the runtime gets its usage requirements, only the link line.
+target_link_libraries(tp_runtime PRIVATE SUNDIALS::arkode SUNDIALS::cvode SUNDIALS::nvecserial
+  SUNDIALS::sunnonlinsolfixedpoint SUNDIALS::sunlinsoldense SUNDIALS::sunmatrixdense)
 tp_add_layer(converter PACKAGES nlohmann_json::nlohmann_json)
 tp_add_layer(analysis)   # episode folders, results files, selection statistics, overlays (used by the tools)
 

@@ -57,6 +57,14 @@ std::vector<int> index_list(const nlohmann::json& v, const std::string& what, co
 
 }  // namespace
 
+nlohmann::json sampler_stats_json(const SamplerStats& s) {
+    return {{"nfe", s.nfe},
+            {"steps", s.steps},
+            {"failed_steps", s.failed_steps},
+            {"jacobian_evals", s.jacobian_evals},
+            {"solver_nfe", s.solver_nfe}};
+}
+
 nlohmann::json policy_result_json(const PolicyResult& r, const ModelConfig& c) {
     const int T = c.act_window, A = c.action_dim;
     nlohmann::json j;
@@ -66,9 +74,13 @@ nlohmann::json policy_result_json(const PolicyResult& r, const ModelConfig& c) {
     j["token_ids"] = r.token_ids;
     j["proprio_ids"] = r.proprio_ids;
     j["n_encoder_tokens"] = r.n_encoder_tokens;
+    j["sampler"] = r.sampler;
+    j["nfe"] = r.sampler_stats.nfe;
+    j["sampler_stats"] = sampler_stats_json(r.sampler_stats);
     j["timings_ms"] = {{"preprocess", r.timings.preprocess}, {"vision", r.timings.vision},
                        {"selector", r.timings.selector},     {"encoder", r.timings.encoder},
-                       {"action", r.timings.action},         {"total", r.timings.total}};
+                       {"action", r.timings.action},         {"sampler", r.timings.sampler},
+                       {"total", r.timings.total}};
     return j;
 }
 

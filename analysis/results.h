@@ -14,8 +14,12 @@
 namespace tp {
 
 // run --json's object: actions, actions_preclamp, kept {lang, prop, union}, token_ids, proprio_ids,
-// n_encoder_tokens, timings_ms {preprocess, vision, selector, encoder, action, total}.
+// n_encoder_tokens, sampler (the spec that ran), nfe, sampler_stats (sampler_stats_json),
+// timings_ms {preprocess, vision, selector, encoder, action, sampler, total}.
 nlohmann::json policy_result_json(const PolicyResult& r, const ModelConfig& c);
+// {nfe, steps, failed_steps, jacobian_evals, solver_nfe}; the wall time is timings_ms.sampler (a results line's
+// fields other than timings_ms are the same in every run of a step)
+nlohmann::json sampler_stats_json(const SamplerStats& s);
 
 // The fields a results line adds to policy_result_json's (also what --resume compares).
 struct StepIdentity {

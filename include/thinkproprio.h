@@ -59,7 +59,12 @@ int tp_model_image_size(const tp_model* model);
 typedef struct {
     int n_threads;  /* >= 1; default 1 */
     int image_size; /* 0: the model's; else images are resized to this size */
-    int n_steps;    /* 0: the model's num_sampling_steps (Euler) */
+    int n_steps;    /* 0: the model's num_sampling_steps; N > 0: the same as sampler "euler:N" */
+    /* The flow sampler, a spec string copied by tp_context_new; NULL: the model's default (euler with its
+     * num_sampling_steps, FLOWER's 4). Fixed step: "euler:N", "heun:N", "midpoint:N", "rk4:N"; SUNDIALS:
+     * "cvode-adams:RTOL[:ATOL]", "cvode-bdf:RTOL[:ATOL]", "arkode-erk:RTOL[:ATOL]", "arkode-fixed:TABLE:N".
+     * A spec that does not parse, or a spec together with n_steps > 0, gives TP_ERR_INVALID_ARGUMENT. */
+    const char* sampler;
 } tp_context_params;
 tp_context_params tp_context_default_params(void);
 
@@ -89,6 +94,18 @@ tp_status tp_predict_batch(tp_context* context, const tp_observation* observatio
 /* After a successful predict: the kept visual-token indices of the last observation (static view first).
  * Writes up to capacity indices and returns the total count in *n_kept. */
 tp_status tp_last_kept_tokens(const tp_context* context, int* indices, int capacity, int* n_kept);
+
+/* After a successful predict: what the sampler did for the last observation. */
+typedef struct {
+    const char* sampler;    /* the spec that ran, canonical ("euler:4"); valid until the next predict or free */
+    int64_t nfe;            /* velocity evaluations (one flow-transformer pass each) */
+    int64_t steps;          /* accepted steps */
+    int64_t failed_steps;   /* SUNDIALS: rejected steps (error test or nonlinear convergence); fixed step: 0 */
+    int64_t jacobian_evals; /* cvode-bdf only: Jacobian evaluations (included in nfe) */
+    double wall_ms;         /* the sampler's wall time, velocity evaluations included */
+} tp_sampler_stats;
+/* TP_ERR_INVALID_ARGUMENT before the context's first successful predict. */
+tp_status tp_last_sampler_stats(const tp_context* context, tp_sampler_stats* stats);
 
 /* The last error of the context, or (context NULL) of the calling thread's last call that takes no context
  * (tp_model_load, tp_context_new, the tp_scene_* and tp_check_chunk functions). */

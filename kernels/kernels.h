@@ -66,6 +66,8 @@ struct WeightRef {
 // overlap x, W or bias; y's padding (columns N..ldy-1) is never written. pool may be null (single thread).
 // For a given active ISA, results are bitwise identical for every pool size; the kernel (GEMV-style dot products
 // for few rows, packed register-tiled GEMM otherwise, see kernels/matmul.cpp) is chosen from M and K only.
+// Scratch: each calling thread keeps one packing buffer (thread_local in kernels/matmul.cpp) that grows to the
+// largest size it has needed and is then reused, so repeated calls of the same shapes do not allocate.
 void matmul(const float* x, int64_t M, int64_t ldx, const WeightRef& W, const float* bias, float* y, int64_t ldy,
             ThreadPool* pool);
 // Plain scalar reference of the same contract (double accumulation is NOT used: same f32 maths, naive order).

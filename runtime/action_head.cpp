@@ -45,7 +45,7 @@ void frequency_condition(const Model& m, float* out, ThreadPool* pool) {
     layer_norm0(out, c.dit_dim, kLn0Eps);
 }
 
-void compute_time_conditioning(const Model& m, float t, const float* freq_cond, TimeConditioning& out,
+void compute_time_conditioning(const Model& m, double t, const float* freq_cond, TimeConditioning& out,
                                ThreadPool* pool) {
     const ModelConfig& c = m.config();
     const ActionWeights& a = m.action;
@@ -76,7 +76,7 @@ void compute_time_conditioning(const Model& m, float t, const float* freq_cond, 
     }
 }
 
-void time_conditioning(const Model& m, float t, TimeConditioning& out, ThreadPool* pool) {
+void time_conditioning(const Model& m, double t, TimeConditioning& out, ThreadPool* pool) {
     const ModelConfig& c = m.config();
     const ActionWeights& a = m.action;
     const int A = c.dit_dim;

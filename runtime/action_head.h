@@ -20,10 +20,11 @@ struct TimeConditioning {
 
 void frequency_condition(const Model& m, float* out /*A*/, ThreadPool* pool);  // LN0(frequency_embedder(3.0))
 // Computes from the raw weights (ignores the precomputed tables). freq_cond: LN0(frequency_embedder(3.0)).
-void compute_time_conditioning(const Model& m, float t, const float* freq_cond, TimeConditioning& out,
+void compute_time_conditioning(const Model& m, double t, const float* freq_cond, TimeConditioning& out,
                                ThreadPool* pool);
-// Uses the precomputed row when t equals a grid time exactly, else compute_time_conditioning.
-void time_conditioning(const Model& m, float t, TimeConditioning& out, ThreadPool* pool);
+// Uses the precomputed row when t equals a grid time exactly, else compute_time_conditioning. t is a double so
+// that adaptive samplers condition on the time they ask for; a grid time (float) converts exactly.
+void time_conditioning(const Model& m, double t, TimeConditioning& out, ThreadPool* pool);
 
 struct ActionContext {
     int n_tokens = 0;

@@ -21,6 +21,8 @@ struct tp_context {
     const tp_model* model = nullptr;
     tp_context_params params{};
     std::unique_ptr<tp::PolicyState> state;
+    tp::SamplerSpec sampler;  // parsed once from params.sampler / params.n_steps
+    bool has_result = false;
     tp::PolicyResult last;
     std::string error;
 };
@@ -131,7 +133,7 @@ int tp_model_proprio_dim(const tp_model* m) {
 }
 int tp_model_image_size(const tp_model* m) { return m ? m->model->config().image_size : 0; }
 
-tp_context_params tp_context_default_params(void) { return tp_context_params{1, 0, 0}; }
+tp_context_params tp_context_default_params(void) { return tp_context_params{1, 0, 0, nullptr}; }
 
 tp_status tp_context_new(const tp_model* m, tp_context_params p, tp_context** out) {
     if (!out) return set_error(nullptr, TP_ERR_INVALID_ARGUMENT, "tp_context_new: out_context is NULL");
@@ -141,10 +143,22 @@ tp_status tp_context_new(const tp_model* m, tp_context_params p, tp_context** ou
         return set_error(nullptr, TP_ERR_INVALID_ARGUMENT, "tp_context_new: n_threads must be 1..256, got " + std::to_string(p.n_threads));
     if (p.image_size < 0 || p.n_steps < 0)
         return set_error(nullptr, TP_ERR_INVALID_ARGUMENT, "tp_context_new: image_size and n_steps must be >= 0");
+    tp::SamplerSpec sampler;
+    if (p.sampler && p.n_steps > 0)
+        return set_error(nullptr, TP_ERR_INVALID_ARGUMENT,
+                         "tp_context_new: give sampler or n_steps, not both (n_steps N means sampler \"euler:N\")");
+    try {
+        if (p.sampler) sampler = tp::parse_sampler_spec(p.sampler);
+        else if (p.n_steps > 0) sampler = tp::parse_sampler_spec("euler:" + std::to_string(p.n_steps));
+    } catch (const tp::Error& e) {
+        return set_error(nullptr, TP_ERR_INVALID_ARGUMENT, std::string("tp_context_new: ") + e.what());
+    }
     try {
         auto c = std::make_unique<tp_context>();
         c->model = m;
         c->params = p;
+        c->params.sampler = nullptr;  // the caller's string is not kept; c->sampler is the parsed copy
+        c->sampler = sampler;
         c->state = std::make_unique<tp::PolicyState>(*m->model, p.n_threads);
         *out = c.release();
         return TP_OK;
@@ -166,7 +180,8 @@ tp_status tp_predict_batch(tp_context* ctx, const tp_observation* obs, int n, fl
                          "tp_predict: n_actions is " + std::to_string(n_actions) + ", expected " + std::to_string(per * n));
     tp::PolicyOptions opt;
     opt.image_size = ctx->params.image_size;
-    opt.n_steps = ctx->params.n_steps;
+    opt.sampler = ctx->sampler;
+    ctx->has_result = false;
     for (int i = 0; i < n; ++i) {
         tp::Observation o;
         tp_status s = to_observation(ctx, &obs[i], o, &ctx->error);
@@ -179,6 +194,7 @@ tp_status tp_predict_batch(tp_context* ctx, const tp_observation* obs, int n, fl
             return set_error(&ctx->error, TP_ERR_INTERNAL, e.what());
         }
         std::memcpy(actions + per * i, ctx->last.actions.data(), sizeof(float) * per);
+        ctx->has_result = true;
     }
     ctx->error.clear();
     return TP_OK;
@@ -193,6 +209,20 @@ tp_status tp_last_kept_tokens(const tp_context* ctx, int* idx, int capacity, int
     const auto& k = ctx->last.kept;
     *n_kept = static_cast<int>(k.size());
     for (int i = 0; i < capacity && i < static_cast<int>(k.size()); ++i) idx[i] = k[i];
+    return TP_OK;
+}
+
+tp_status tp_last_sampler_stats(const tp_context* ctx, tp_sampler_stats* out) {
+    if (!ctx || !out) return set_error(nullptr, TP_ERR_INVALID_ARGUMENT, "tp_last_sampler_stats: NULL argument");
+    if (!ctx->has_result)
+        return set_error(nullptr, TP_ERR_INVALID_ARGUMENT, "tp_last_sampler_stats: no successful predict yet");
+    const tp::SamplerStats& s = ctx->last.sampler_stats;
+    out->sampler = ctx->last.sampler.c_str();
+    out->nfe = s.nfe;
+    out->steps = s.steps;
+    out->failed_steps = s.failed_steps;
+    out->jacobian_evals = s.jacobian_evals;
+    out->wall_ms = s.wall_ms;
     return TP_OK;
 }
 

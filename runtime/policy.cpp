@@ -10,7 +10,6 @@
 #include "runtime/image_tokens.h"
 #include "runtime/prompt.h"
 #include "runtime/proprio.h"
-#include "runtime/sampler.h"
 
 namespace tp {
 namespace {
@@ -40,8 +39,8 @@ Observation observation_from_images(const RgbImage& static_view, const RgbImage&
 
 PolicyState::PolicyState(const Model& m, int n_threads) : pool_(n_threads < 1 ? 1 : n_threads) { (void)m; }
 
-void policy_predict(const Model& m, PolicyState& st, const Observation& obs, const PolicyOptions& opt,
-                    PolicyResult& out) {
+void policy_encode(const Model& m, PolicyState& st, const Observation& obs, const PolicyOptions& opt,
+                   PolicyResult& out) {
     const ModelConfig& c = m.config();
     ThreadPool* pool = &st.pool();
     const auto t_start = Clock::now();
@@ -52,10 +51,17 @@ void policy_predict(const Model& m, PolicyState& st, const Observation& obs, con
     // ---- 1. inputs: proprio ids, prompt ids, images
     if (!m.has_selector() && !obs.proprio.empty() && static_cast<int>(obs.proprio.size()) != c.d_q)
         fail("proprio: expected ", c.d_q, " values, got ", obs.proprio.size());
-    std::vector<int> bins;
-    if (m.has_selector()) out.proprio_ids = proprio_token_ids(c, obs.proprio, &bins);
+    std::vector<int>& bins = st.proprio_bins;
+    if (m.has_selector()) proprio_token_ids(c, obs.proprio, out.proprio_ids, &bins);
     else out.proprio_ids.clear();
-    out.token_ids = m.tokenizer().encode(build_prompt(m, obs.instruction), c.max_text_length);
+    // The prompt ids depend only on the instruction, which stays the same over a rollout: tokenize on change.
+    if (!st.prompt_ids_valid || st.prompt_instruction != obs.instruction) {
+        st.prompt_ids_valid = false;
+        st.prompt_ids = m.tokenizer().encode(build_prompt(m, obs.instruction), c.max_text_length);
+        st.prompt_instruction = obs.instruction;
+        st.prompt_ids_valid = true;
+    }
+    out.token_ids = st.prompt_ids;
 
     const int views = 2;
     const uint8_t* rgb[views] = {obs.static_rgb, obs.gripper_rgb};
@@ -95,7 +101,8 @@ void policy_predict(const Model& m, PolicyState& st, const Observation& obs, con
     embed_rows(m.text.tok_embd, out.token_ids, D, st.text_embd);
     const int L = static_cast<int>(out.token_ids.size());
     const int n_prop = static_cast<int>(out.proprio_ids.size());
-    std::vector<float> flow(D);
+    std::vector<float>& flow = st.flow_embd;
+    flow.resize(D);
     if (m.text.flow_embd.present())
         std::memcpy(flow.data(), m.text.flow_embd.f32(), sizeof(float) * D);
     else
@@ -156,29 +163,54 @@ void policy_predict(const Model& m, PolicyState& st, const Observation& obs, con
     out.timings.encoder = ms_since(t0);
     if (keep) out.encoder_output = st.sequence;
 
-    // ---- 5. action head: context once per chunk, then the sampler
+    // ---- 5. action head: the cross-attention keys / values once per chunk, whatever the sampler
     t0 = Clock::now();
     action_context(m, st.sequence.data(), N, st.action_ctx, pool);
     if (keep) out.context = st.action_ctx.context;
-    st.z.resize(n_act);
+    st.noise.resize(n_act);
     if (obs.noise)
-        std::memcpy(st.z.data(), obs.noise, sizeof(float) * n_act);
+        std::memcpy(st.noise.data(), obs.noise, sizeof(float) * n_act);
     else
-        gaussian_noise(obs.seed, st.z.data(), n_act);
+        gaussian_noise(obs.seed, st.noise.data(), n_act);
     for (int i = 0; i < n_act; ++i)
-        if (!std::isfinite(st.z[i])) fail("noise: value at index ", i, " is not finite");
-    if (keep) out.noise = st.z;
-    const int steps = opt.n_steps > 0 ? opt.n_steps : c.num_sampling_steps;
-    VelocityFn velocity = [&](const float* z, float t, float* v) {
+        if (!std::isfinite(st.noise[i])) fail("noise: value at index ", i, " is not finite");
+    if (keep) out.noise = st.noise;
+    out.timings.action = ms_since(t0);
+    out.timings.sampler = 0;
+    out.timings.total = ms_since(t_start);
+}
+
+void policy_sample(const Model& m, PolicyState& st, const SamplerSpec& spec, bool keep_intermediates,
+                   PolicyResult& out) {
+    const ModelConfig& c = m.config();
+    ThreadPool* pool = &st.pool();
+    const int n_act = c.act_window * c.action_dim;
+    if (static_cast<int>(st.noise.size()) != n_act) fail("policy_sample: no encoded observation (call policy_encode)");
+    const auto t0 = Clock::now();
+    const SamplerSpec resolved = resolve_sampler_spec(spec, c.num_sampling_steps);
+    st.z = st.noise;
+    // ---- 6. the sampler: the velocity v(z, t) is one flow-transformer pass over the act_window tokens
+    auto velocity = [&m, &st, pool](const float* z, double t, float* v) {
         time_conditioning(m, t, st.time_cond, pool);
         flow_velocity(m, st.action_ctx, st.time_cond, z, v, st.action, pool);
     };
-    euler_sample(velocity, st.z.data(), n_act, steps, keep ? &out.velocities : nullptr);
+    if (!keep_intermediates) out.velocities.clear();
+    sample_flow(resolved, velocity, st.z.data(), n_act, st.sampler, out.sampler_stats,
+                keep_intermediates ? &out.velocities : nullptr);
+    out.sampler = sampler_spec_string(resolved);
     out.actions_preclamp = st.z;
     out.actions.resize(n_act);
     for (int i = 0; i < n_act; ++i) out.actions[i] = st.z[i] < -1.0f ? -1.0f : (st.z[i] > 1.0f ? 1.0f : st.z[i]);
-    out.timings.action = ms_since(t0);
-    out.timings.total = ms_since(t_start);
+    const double ms = ms_since(t0);
+    out.timings.sampler = out.sampler_stats.wall_ms;
+    out.timings.action += ms;
+    out.timings.total += ms;
+}
+
+void policy_predict(const Model& m, PolicyState& st, const Observation& obs, const PolicyOptions& opt,
+                    PolicyResult& out) {
+    policy_encode(m, st, obs, opt, out);
+    policy_sample(m, st, opt.sampler, opt.keep_intermediates, out);
 }
 
 void policy_predict_batch(const Model& m, PolicyState& st, const std::vector<Observation>& obs,

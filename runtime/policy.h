@@ -1,6 +1,10 @@
 // One control step, top to bottom: two camera images, an instruction and a robot state -> a 10 x 7 action chunk.
-// The loaded Model is read-only and shared; every buffer a step writes lives in PolicyState, created once and
-// reused, so repeated steps allocate nothing new once sizes are known.
+// The loaded Model is read-only and shared; every buffer a step writes lives in PolicyState, created once per run
+// and reused. Allocation contract (pinned by tests/policy_alloc_test.cpp): once the state's buffers have grown to
+// a step's sizes (image size, kept-token count, prompt length), another such step with the default sampler makes
+// no heap allocation on any thread; the prompt is tokenized again only when the instruction changes. Outside the
+// contract: the SUNDIALS samplers (solver memory is created per chunk), --dump's intermediates, and the one
+// packing buffer per thread that kernels/ matmul grows to its largest need (kernels/kernels.h).
 #pragma once
 #include <cstdint>
 #include <memory>
@@ -13,6 +17,7 @@
 #include "runtime/encoder.h"
 #include "runtime/image.h"
 #include "runtime/model.h"
+#include "runtime/samplers/sampler.h"
 #include "runtime/selector.h"
 
 namespace tp {
@@ -33,12 +38,13 @@ Observation observation_from_images(const RgbImage& static_view, const RgbImage&
 
 struct PolicyOptions {
     int image_size = 0;      // 0: the model's image_size; else images are brought to this size (e.g. 112)
-    int n_steps = 0;         // 0: the model's num_sampling_steps
+    SamplerSpec sampler;     // default-constructed: the model's euler:num_sampling_steps
     bool keep_intermediates = false;  // fill the debug fields of PolicyResult (for --dump and tests)
 };
 
 struct StageTimings {
-    double preprocess = 0, vision = 0, selector = 0, encoder = 0, action = 0, total = 0;  // milliseconds
+    // milliseconds; action = the cross-attention context plus the sampler, sampler = the integration alone
+    double preprocess = 0, vision = 0, selector = 0, encoder = 0, action = 0, sampler = 0, total = 0;
 };
 
 struct PolicyResult {
@@ -49,11 +55,13 @@ struct PolicyResult {
     std::vector<int32_t> token_ids, proprio_ids;
     int n_visual_tokens = 0, n_encoder_tokens = 0;
     StageTimings timings;
+    std::string sampler;           // the spec that ran, canonical ("euler:4")
+    SamplerStats sampler_stats;    // NFE, steps, failed steps, wall time
     // intermediates (keep_intermediates)
     std::vector<float> noise, pixel_static, davit_static, visual_tokens, context_token, encoder_input,
         encoder_output, context;
     std::vector<int> selector_lang_argmax, selector_prop_argmax;
-    std::vector<std::vector<float>> velocities;
+    std::vector<std::vector<float>> velocities;  // every velocity evaluation, in call order
     int davit_grid = 0;
 };
 
@@ -69,15 +77,33 @@ public:
     ActionContext action_ctx;
     TimeConditioning time_cond;
     SelectorResult selection;
-    std::vector<float> pixels, view_pixels, grid_tokens, pooled, visual, text_embd, prop_embd, prop_guide, sequence, z;
+    SamplerWorkspace sampler;
+    std::vector<float> pixels, view_pixels, grid_tokens, pooled, visual, text_embd, prop_embd, prop_guide, sequence;
+    std::vector<float> noise, z;  // the chunk's initial z at t = 1, and the sampler's state
+    std::vector<float> flow_embd;
+    std::vector<int> proprio_bins;
+    // The prompt's ids for prompt_instruction (tokenized again only when the instruction changes).
+    std::string prompt_instruction;
+    std::vector<int32_t> prompt_ids;
+    bool prompt_ids_valid = false;
 
 private:
     ThreadPool pool_;
 };
 
-// Validates the observation (image sizes and channels, proprio length and finiteness) and runs the step.
+// Validates the observation (image sizes and channels, proprio length and finiteness) and runs the step:
+// policy_encode, then policy_sample with opt.sampler.
 void policy_predict(const Model& m, PolicyState& st, const Observation& obs, const PolicyOptions& opt,
                     PolicyResult& out);
+
+// The two halves of policy_predict, for comparing samplers on one observation (`thinkproprio samplers`):
+// policy_encode runs everything before the sampler (images to encoder, the action head's cross-attention K/V, the
+// initial noise) into st; policy_sample integrates the flow from st's noise with one spec and fills the actions,
+// the sampler fields and timings. policy_sample can run any number of times after one policy_encode.
+void policy_encode(const Model& m, PolicyState& st, const Observation& obs, const PolicyOptions& opt,
+                   PolicyResult& out);
+void policy_sample(const Model& m, PolicyState& st, const SamplerSpec& spec, bool keep_intermediates,
+                   PolicyResult& out);
 
 // B observations, each exactly as a single call (FLOWER pads a batch's prompts with unmasked <pad> tokens, which
 // makes its results depend on the batch; here every observation keeps its own sequence length).

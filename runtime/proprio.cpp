@@ -6,10 +6,11 @@
 
 namespace tp {
 
-std::vector<int32_t> proprio_token_ids(const ModelConfig& c, const std::vector<double>& q, std::vector<int>* bins) {
+void proprio_token_ids(const ModelConfig& c, const std::vector<double>& q, std::vector<int32_t>& ids,
+                       std::vector<int>* bins) {
     if (static_cast<int>(q.size()) != c.d_q)
         fail("proprio: expected ", c.d_q, " values, got ", q.size());
-    std::vector<int32_t> ids(q.size());
+    ids.resize(q.size());
     if (bins) bins->resize(q.size());
     for (size_t k = 0; k < q.size(); ++k) {
         if (!std::isfinite(q[k])) fail("proprio: value at index ", k, " is ", q[k], " (must be finite)");
@@ -22,7 +23,6 @@ std::vector<int32_t> proprio_token_ids(const ModelConfig& c, const std::vector<d
         ids[k] = c.vocab_V - 1 - b;
         if (bins) (*bins)[k] = b;
     }
-    return ids;
 }
 
 }  // namespace tp

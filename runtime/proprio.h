@@ -8,7 +8,8 @@
 namespace tp {
 
 // Throws tp::Error naming the index for NaN / Inf values and the expected length for a wrong-length vector.
-// bins (optional) receives b_k.
-std::vector<int32_t> proprio_token_ids(const ModelConfig& c, const std::vector<double>& q, std::vector<int>* bins);
+// ids receives tau_k, bins (optional) b_k; both are resized, so a reused vector is not reallocated.
+void proprio_token_ids(const ModelConfig& c, const std::vector<double>& q, std::vector<int32_t>& ids,
+                       std::vector<int>* bins);
 
 }  // namespace tp

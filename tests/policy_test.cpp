@@ -17,63 +17,15 @@
 #include "runtime/model.h"
 #include "runtime/policy.h"
 #include "tests/test_util.h"
+#include "tests/tiny_fixture.h"
 #include "thinkproprio.h"
 
 namespace {
 
-struct Fixture {
-    std::string dir, gguf, flower_gguf, static_png, gripper_png;
-};
-
-// A synthetic tiny model (ThinkProprio and FLOWER mode), converted at f32, plus two generated images.
-const Fixture& fixture() {
-    static Fixture f = [] {
-        Fixture x;
-        x.dir = tp_test::temp_dir("policy");
-        const std::string tok = " --tokenizer '" + tp_test::source_dir() + "/tests/data/florence2/tokenizer.json' --quiet";
-        for (int flower = 0; flower < 2; ++flower) {
-            const std::string ck = x.dir + (flower ? "/flower.safetensors" : "/tiny.safetensors");
-            const std::string out = x.dir + (flower ? "/flower.gguf" : "/tiny.gguf");
-            auto r = tp_test::run(tp_test::cli() + " synth --config tiny --seed 11 " + (flower ? "--flower " : "") +
-                                  "--out '" + ck + "'");
-            if (r.exit_code != 0) throw std::runtime_error("synth failed: " + r.err);
-            r = tp_test::run(tp_test::cli() + " convert '" + ck + "' --out '" + out + "' --type f32 --embed-type f32" + tok);
-            if (r.exit_code != 0) throw std::runtime_error("convert failed: " + r.err);
-            (flower ? x.flower_gguf : x.gguf) = out;
-        }
-        return x;
-    }();
-    return f;
-}
-
-std::vector<uint8_t> pattern_image(int size, int seed) {
-    std::vector<uint8_t> img(static_cast<size_t>(size) * size * 3);
-    for (int y = 0; y < size; ++y)
-        for (int x = 0; x < size; ++x)
-            for (int c = 0; c < 3; ++c)
-                img[(static_cast<size_t>(y) * size + x) * 3 + c] =
-                    static_cast<uint8_t>(128 + 100 * std::sin(0.05 * (x + 3 * c + seed) * (1 + seed % 3)) * std::cos(0.07 * y));
-    return img;
-}
-
-struct Inputs {
-    std::vector<uint8_t> a, b;
-    tp::Observation obs;
-};
-
-Inputs make_inputs(int size, int seed, const std::string& instruction = "push the red block to the left") {
-    Inputs in;
-    in.a = pattern_image(size, seed);
-    in.b = pattern_image(size, seed + 5);
-    in.obs.static_rgb = in.a.data();
-    in.obs.static_width = in.obs.static_height = size;
-    in.obs.gripper_rgb = in.b.data();
-    in.obs.gripper_width = in.obs.gripper_height = size;
-    in.obs.instruction = instruction;
-    for (int k = 0; k < 15; ++k) in.obs.proprio.push_back(0.3 * std::sin(k + seed) - 0.1 * k);
-    in.obs.seed = 1234 + seed;
-    return in;
-}
+using tp_test::Inputs;
+using tp_test::make_inputs;
+using tp_test::pattern_image;
+const tp_test::TinyModels& fixture() { return tp_test::tiny_models(); }
 
 TEST(Policy, BitwiseDeterministicForOneAndTwoThreads) {
     auto model = tp::Model::load(fixture().gguf);
@@ -214,7 +166,7 @@ TEST(Policy, RejectsBadInputsWithClearMessages) {
 }
 
 TEST(RunCli, JsonOutputHasTheDocumentedFields) {
-    const Fixture& f = fixture();
+    const auto& f = fixture();
     auto a = pattern_image(224, 8), b = pattern_image(224, 9);
     // write PNGs through OpenCV's encoder via the npy -> png path is not available; use the PPM-free route:
     const std::string sp = f.dir + "/s.png", gp = f.dir + "/g.png";
@@ -320,7 +272,7 @@ TEST(CApi, CExampleProgramRuns) {
 }
 
 TEST(RunCli, BadFilesGiveOneLineErrorsNamingThem) {
-    const Fixture& f = fixture();
+    const auto& f = fixture();
     tp_test::write_file(f.dir + "/not-an-image.png", "this is not a PNG");
     tp_test::write_file(f.dir + "/not-a-model.gguf", "GGUF but not really");
     const std::string args = " --instruction x --proprio 0,0,0,0,0,0,0,0,0,0,0,0,0,0,0 --seed 1";
@@ -361,7 +313,7 @@ TEST(Prompt, MultiLineInstructionsReachTheModelAsFlowerBuildsThem) {
     // CLI: the instruction is passed byte for byte (single quotes keep newlines, tabs and UTF-8 in sh).
     {
         const auto c = golden_case("mixed");
-        const Fixture& f = fixture();
+        const auto& f = fixture();
         auto img = pattern_image(112, 3);
         std::string ppm = "P6\n112 112\n255\n";
         ppm.append(reinterpret_cast<const char*>(img.data()), img.size());

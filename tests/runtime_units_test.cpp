@@ -7,7 +7,7 @@
 #include "base/error.h"
 #include "runtime/image.h"
 #include "runtime/proprio.h"
-#include "runtime/sampler.h"
+#include "runtime/samplers/sampler.h"
 #include "tests/test_util.h"
 
 namespace {
@@ -19,29 +19,31 @@ TEST(Proprio, BinsFollowTheWrittenFormula) {
     c.proprio_std = {1.0, 2.0, 1.0, 1.0};
     std::vector<int> bins;
     // q0 = 0 -> n = 0 -> floor(3/6 * 255) = 127; q1 = 1 -> n = 0 -> 127; q2 = 10 -> clipped to 3 -> 255; q3 = -5 -> 0
-    auto ids = tp::proprio_token_ids(c, {0.0, 1.0, 10.0, -5.0}, &bins);
+    std::vector<int32_t> ids;
+    tp::proprio_token_ids(c, {0.0, 1.0, 10.0, -5.0}, ids, &bins);
     EXPECT_EQ(bins, (std::vector<int>{127, 127, 255, 0}));
     EXPECT_EQ(ids, (std::vector<int32_t>{51289 - 1 - 127, 51289 - 1 - 127, 51289 - 1 - 255, 51289 - 1}));
     // exactly representable edge: n = -3 + 6 * 2 / 255 * ... use q = 3 (top) and q = -3 (bottom), both inclusive
-    tp::proprio_token_ids(c, {3.0, 1.0 + 2.0 * -3.0, 0.0, 0.0}, &bins);
+    tp::proprio_token_ids(c, {3.0, 1.0 + 2.0 * -3.0, 0.0, 0.0}, ids, &bins);
     EXPECT_EQ(bins[0], 255);
     EXPECT_EQ(bins[1], 0);
 }
 
 TEST(Proprio, RejectsNonFiniteAndWrongLength) {
     tp::ModelConfig c = tp::ModelConfig::tiny();
+    std::vector<int32_t> ids;
     std::vector<double> q(c.d_q, 0.0);
     q[3] = std::numeric_limits<double>::quiet_NaN();
     try {
-        tp::proprio_token_ids(c, q, nullptr);
+        tp::proprio_token_ids(c, q, ids, nullptr);
         FAIL() << "NaN accepted";
     } catch (const tp::Error& e) {
         EXPECT_NE(std::string(e.what()).find("index 3"), std::string::npos) << e.what();
     }
     q[3] = std::numeric_limits<double>::infinity();
-    EXPECT_THROW(tp::proprio_token_ids(c, q, nullptr), tp::Error);
+    EXPECT_THROW(tp::proprio_token_ids(c, q, ids, nullptr), tp::Error);
     try {
-        tp::proprio_token_ids(c, std::vector<double>(c.d_q - 1, 0.0), nullptr);
+        tp::proprio_token_ids(c, std::vector<double>(c.d_q - 1, 0.0), ids, nullptr);
         FAIL() << "wrong length accepted";
     } catch (const tp::Error& e) {
         EXPECT_NE(std::string(e.what()).find("expected 15"), std::string::npos) << e.what();
@@ -62,19 +64,6 @@ TEST(Sampler, NoiseIsDeterministicAndStandardNormal) {
     var /= a.size();
     EXPECT_NEAR(mean, 0.0, 0.03);
     EXPECT_NEAR(var, 1.0, 0.03);
-}
-
-TEST(Sampler, EulerMatchesHandComputedSteps) {
-    // v(z, t) = z + t: z1 = z0 - 0.25 (z0 + 1), then t = 0.75, 0.5, 0.25
-    std::vector<float> z = {1.0f};
-    std::vector<float> ts;
-    tp::euler_sample([&](const float* zz, float t, float* v) { v[0] = zz[0] + t; ts.push_back(t); }, z.data(), 1, 4,
-                     nullptr);
-    double e = 1.0;
-    for (double t : {1.0, 0.75, 0.5, 0.25}) e = e - 0.25 * (e + t);
-    EXPECT_EQ(ts, (std::vector<float>{1.0f, 0.75f, 0.5f, 0.25f}));
-    EXPECT_NEAR(z[0], e, 1e-6);
-    EXPECT_THROW(tp::euler_sample([](const float*, float, float*) {}, z.data(), 1, 0, nullptr), tp::Error);
 }
 
 TEST(Image, ResizeToSameSizeIsIdentityAndConstantStaysConstant) {

@@ -15,20 +15,23 @@
 
 #include <nlohmann/json.hpp>
 
+#include "analysis/results.h"
 #include "base/error.h"
 #include "kernels/kernels.h"
 #include "runtime/image.h"
 #include "runtime/model.h"
 #include "runtime/policy.h"
-#include "runtime/sampler.h"
+#include "runtime/samplers/sampler.h"
 #include "tools/command.h"
+#include "tools/sampler_cli.h"
 
 namespace {
 
-const char* kStages[] = {"preprocess", "vision", "selector", "encoder", "action", "total"};
+const char* kStages[] = {"preprocess", "vision", "selector", "encoder", "action", "sampler", "total"};
+constexpr int kNumStages = 7;
 
 double stage(const tp::StageTimings& t, int i) {
-    const double v[] = {t.preprocess, t.vision, t.selector, t.encoder, t.action, t.total};
+    const double v[] = {t.preprocess, t.vision, t.selector, t.encoder, t.action, t.sampler, t.total};
     return v[i];
 }
 
@@ -65,6 +68,7 @@ int bench_main(int argc, char** argv) {
     CLI::App app("Time the control step per stage for each thread count; optionally the PyTorch reference too.",
                  "thinkproprio bench");
     std::string model_path, threads_text = "1,2", static_path, gripper_path, reference, python = "/usr/bin/python3";
+    std::string sampler;
     std::string instruction = "push the red block to the left";
     std::string proprio_text = "0.02,-0.01,0.05,3.14,0.0,1.57,0.06,0.0,-0.48,0.0,-1.99,-0.02,1.5,0.79,1.0";
     int steps = 3, warmup = 1, image_size = 0;
@@ -81,6 +85,8 @@ int bench_main(int argc, char** argv) {
     app.add_option("--instruction", instruction, "instruction");
     app.add_option("--proprio", proprio_text, "robot state, comma-separated (FLOWER-mode models ignore it)");
     app.add_option("--image-size", image_size, "bring images to this size (default: the model's)")->check(CLI::Range(16, 4096));
+    app.add_option("--sampler", sampler, std::string("flow sampler (default: euler with the model's "
+                   "num_sampling_steps): ") + tp::sampler_spec_help());
     app.add_option("--reference", reference,
                    "the source checkpoint of MODEL: also time tests/reference/time_reference.py (PyTorch, float32) "
                    "on the same inputs, noise and thread counts, and print the ratios")
@@ -114,6 +120,7 @@ int bench_main(int argc, char** argv) {
     obs.noise = noise.data();
     tp::PolicyOptions opt;
     opt.image_size = image_size;
+    opt.sampler = tp_cli::sampler_option(app, sampler);
 
     nlohmann::json out;
     out["machine"] = {{"cpu", cpu_model()}, {"cpu_flags", tp::cpu_features().describe()},
@@ -129,11 +136,11 @@ int bench_main(int argc, char** argv) {
         for (int i = 0; i < steps; ++i) {
             tp::policy_predict(*model, state, obs, opt, r);
             std::vector<double> row;
-            for (int s = 0; s < 6; ++s) row.push_back(stage(r.timings, s));
+            for (int s = 0; s < kNumStages; ++s) row.push_back(stage(r.timings, s));
             runs.push_back(row);
         }
         nlohmann::json mean, min;
-        for (int s = 0; s < 6; ++s) {
+        for (int s = 0; s < kNumStages; ++s) {
             double sum = 0, mn = 1e300;
             for (auto& row : runs) {
                 sum += row[s];
@@ -144,12 +151,19 @@ int bench_main(int argc, char** argv) {
         }
         out["thinkproprio"].push_back({{"threads", threads}, {"mean_ms", mean}, {"min_ms", min}});
     }
+    out["sampler"] = r.sampler;
+    out["nfe"] = r.sampler_stats.nfe;
+    out["sampler_stats"] = tp::sampler_stats_json(r.sampler_stats);
     out["kept"] = r.kept.size();
     out["selector_fallback_rows"] = r.selector_fallback_rows;
     out["n_visual_tokens"] = r.n_visual_tokens;
     out["actions"] = r.actions;
 
     if (!reference.empty()) {
+        if (!(tp::resolve_sampler_spec(opt.sampler, c.num_sampling_steps) ==
+              tp::resolve_sampler_spec(tp::SamplerSpec(), c.num_sampling_steps)))
+            tp::fail("--reference: the PyTorch timing runs FLOWER's Euler loop (the model's default sampler); drop "
+                     "--sampler");
         if (image_size && image_size != c.image_size)
             tp::fail("--reference: the PyTorch timing runs at the model's image_size; drop --image-size");
         const std::string script = std::string(THINKPROPRIO_SOURCE_DIR) + "/tests/reference/time_reference.py";
@@ -190,6 +204,7 @@ int bench_main(int argc, char** argv) {
                 tp::isa_name(tp::active_isa()));
     std::printf("model: %s (%s mode), %d steps after %d warm-up, %zu of %d visual tokens kept\n", model_path.c_str(),
                 model->has_selector() ? "ThinkProprio" : "FLOWER", steps, warmup, r.kept.size(), r.n_visual_tokens);
+    std::printf("sampler: %s, %ld velocity evaluations per step\n", r.sampler.c_str(), r.sampler_stats.nfe);
     for (const auto& row : out["thinkproprio"]) {
         const int threads = row["threads"];
         std::printf("\nthreads %d           mean ms     min ms", threads);
@@ -202,7 +217,7 @@ int bench_main(int argc, char** argv) {
         for (const char* s : kStages) {
             const double m = row["mean_ms"][s], mn = row["min_ms"][s];
             std::printf("  %-12s %10.1f %10.1f", s, m, mn);
-            if (ref_mean) {
+            if (ref_mean && ref_mean->contains(s)) {
                 const double p = (*ref_mean)[s];
                 std::printf(" %12.1f %16.2f", p, m > 0 ? p / m : 0.0);
             }

@@ -12,6 +12,7 @@
 #include "runtime/model.h"
 #include "runtime/policy.h"
 #include "tools/command.h"
+#include "tools/sampler_cli.h"
 #include "tools/observation_args.h"
 #include "tools/progress.h"
 
@@ -82,7 +83,7 @@ int overlay_main(int argc, char** argv) {
         auto loaded = tp_cli::load_observation(obs_args, *model);
         tp::PolicyOptions opt;
         opt.image_size = image_size;
-        opt.n_steps = steps;
+        opt.sampler = tp_cli::sampler_option(app, std::string(), steps);
         tp::PolicyState state(*model, threads);
         tp::PolicyResult r;
         tp::policy_predict(*model, state, loaded->obs, opt, r);

@@ -14,6 +14,7 @@
 #include "formats/text_file.h"
 #include "runtime/model.h"
 #include "tools/command.h"
+#include "tools/sampler_cli.h"
 #include "tools/progress.h"
 
 namespace {
@@ -69,10 +70,12 @@ int replay_main(int argc, char** argv) {
     app.add_option("--threads", opt.threads, "worker threads")->check(CLI::Range(1, 256));
     app.add_option("--image-size", opt.policy.image_size, "bring images to this size (default: the model's)")
         ->check(CLI::Range(16, 4096));
-    app.add_option("--steps", opt.policy.n_steps, "Euler steps (default: the model's num_sampling_steps)")
-        ->check(CLI::Range(1, 1000));
+    int steps = 0;
+    app.add_option("--steps", steps, "Euler steps (default: the model's num_sampling_steps)")
+        ->check(CLI::Range(1, 100000));
     app.add_flag("--quiet", quiet, "no progress bar");
     tp_cli::parse_or_exit(app, argc, argv);
+    opt.policy.sampler = tp_cli::sampler_option(app, std::string(), steps);
     if (resume && out_path.empty()) {
         std::fprintf(stderr, "%s: --resume needs --out (see --help)\n", app.get_name().c_str());
         return 2;

@@ -16,6 +16,7 @@
 #include "runtime/policy.h"
 #include "tools/command.h"
 #include "tools/observation_args.h"
+#include "tools/sampler_cli.h"
 #include "tools/shield_cli.h"
 
 namespace {
@@ -66,7 +67,7 @@ int run_main(int argc, char** argv) {
 
     CLI::App app("Run the policy on one observation: two camera images, an instruction and a robot state.",
                  "thinkproprio run");
-    std::string model_path, dump_dir;
+    std::string model_path, dump_dir, sampler;
     tp_cli::ObservationArgs obs_args;
     int threads = 1, image_size = 0, steps = 0, repeat = 1;
     bool json = false;
@@ -75,7 +76,10 @@ int run_main(int argc, char** argv) {
     app.add_option("--threads", threads, "worker threads")->check(CLI::Range(1, 256));
     app.add_option("--image-size", image_size, "bring images to this size (default: the model's image_size)")
         ->check(CLI::Range(16, 4096));
-    app.add_option("--steps", steps, "Euler steps (default: the model's num_sampling_steps)")->check(CLI::Range(1, 1000));
+    auto* steps_opt = app.add_option("--steps", steps, "Euler steps: the same as --sampler euler:N")
+                          ->check(CLI::Range(1, 100000));
+    app.add_option("--sampler", sampler, std::string("flow sampler (default: euler with the model's "
+                   "num_sampling_steps): ") + tp::sampler_spec_help())->excludes(steps_opt);
     app.add_option("--repeat", repeat, "run the step N times on the same state (the first run pays for page faults "
                    "on the mapped weights); timings are those of the last run")->check(CLI::Range(1, 10000));
     app.add_flag("--json", json, "print one JSON object");
@@ -84,6 +88,7 @@ int run_main(int argc, char** argv) {
     shield.add_options(app, "--shield-policy", false);
     tp_cli::parse_or_exit(app, static_cast<int>(cargs.size()), cargs.data());
     if (!tp_cli::parse_observation_args(app, obs_args)) return 2;
+    const tp::SamplerSpec spec = tp_cli::sampler_option(app, sampler, steps);
 
     auto model = tp::Model::load(model_path);
     const tp::ModelConfig& c = model->config();
@@ -97,7 +102,7 @@ int run_main(int argc, char** argv) {
     const tp::Observation& obs = loaded->obs;
     tp::PolicyOptions opt;
     opt.image_size = image_size;
-    opt.n_steps = steps;
+    opt.sampler = spec;
     opt.keep_intermediates = !dump_dir.empty();
     tp::PolicyState state(*model, threads);
     tp::PolicyResult r;
@@ -135,6 +140,8 @@ int run_main(int argc, char** argv) {
     }
     std::printf("encoder tokens: %d (prompt %zu ids, proprio %zu ids)\n", r.n_encoder_tokens, r.token_ids.size(),
                 r.proprio_ids.size());
+    std::printf("sampler %s: %ld velocity evaluations, %.1f ms\n", r.sampler.c_str(), r.sampler_stats.nfe,
+                r.sampler_stats.wall_ms);
     std::printf("timings (ms, %d thread%s): preprocess %.1f  vision %.1f  selector %.2f  encoder %.1f  action %.1f  "
                 "total %.1f\n",
                 threads, threads == 1 ? "" : "s", r.timings.preprocess, r.timings.vision, r.timings.selector,
