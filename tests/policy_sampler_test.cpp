@@ -98,9 +98,9 @@ TEST(PolicySampler, FineRk4AgreesWithTheBdfReferenceOnEveryTinyModel) {
         tp::PolicyOptions opt;
         tp::PolicyResult enc, ref, rk4, e4;
         tp::policy_encode(*model, st, in.obs, opt, enc);
-        // The default reference costs ~70 k velocity evaluations on the trained model and ~150 k on the random
-        // synthetic one (10-30 s); the synthetic model is checked against cvode-bdf:1e-8 (~20 k), which agrees with
-        // the tight one to 2.4e-7 there.
+        // The default reference costs ~40 k velocity evaluations on the trained model and ~76 k on the random
+        // synthetic one; the synthetic model is checked against cvode-bdf:1e-8 (~11 k), which agrees with the
+        // tight one to 2.4e-7 there.
         const char* ref_spec = tm.name == "trained tiny" ? kReference : "cvode-bdf:1e-8:1e-10";
         tp::policy_sample(*model, st, tp::parse_sampler_spec(ref_spec), false, ref);
         tp::policy_sample(*model, st, tp::parse_sampler_spec("rk4:2048"), false, rk4);

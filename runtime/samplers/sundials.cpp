@@ -35,6 +35,8 @@ namespace {
 
 // A solver may not take more steps than this; the tightest tolerances the tools use need a few hundred.
 constexpr long kMaxSolverSteps = 200000;
+// Steps between Jacobian refreshes of cvode-bdf (CVODE's default is 51).
+constexpr long kJacobianEvalSteps = 1000;
 
 // What the C callbacks need. Exceptions never cross SUNDIALS' C frames: they are caught, stored, and re-thrown
 // after the solver returns.
@@ -144,6 +146,10 @@ void run_cvode(const SamplerSpec& spec, Solver& s, Callback& cb, const FlagCheck
         check(s.ls, "SUNLinSol_Dense");
         check(CVodeSetLinearSolver(s.cvode, s.ls, s.A), "CVodeSetLinearSolver");
         check(CVodeSetJacFn(s.cvode, jacobian), "CVodeSetJacFn");
+        // A Jacobian costs `dim` velocity evaluations. CVODE's default refreshes it every 51 steps, which on the
+        // policy's field (not stiff, steps limited by the time embedding's wiggles) was half of all evaluations;
+        // CVODE still refreshes it at once whenever Newton fails to converge.
+        check(CVodeSetJacEvalFrequency(s.cvode, kJacobianEvalSteps), "CVodeSetJacEvalFrequency");
     } else {
         s.nls = SUNNonlinSol_FixedPoint(s.y, 0, s.ctx);
         check(s.nls, "SUNNonlinSol_FixedPoint");
