@@ -8,6 +8,7 @@
 #include <cstdio>
 #include <filesystem>
 #include <map>
+#include <memory>
 #include <sstream>
 #include <string>
 #include <vector>
@@ -126,12 +127,7 @@ int samplers_main(int argc, char** argv) {
                     "--instruction, --proprio and --noise (--seed sets the noise seed of step 0)");
     if (!episode && (in.static_path.empty() || in.gripper_path.empty()))
         usage_error("give --static, --gripper and --instruction (one observation) or --episode DIR");
-    std::vector<double> proprio;
-    try {
-        proprio = tp_cli::parse_proprio(in.proprio_text);
-    } catch (const CLI::ValidationError& e) {
-        usage_error(e.what());
-    }
+    if (!tp_cli::parse_observation_args(app, in)) return 2;
     const tp::SamplerSpec reference = tp_cli::parse_spec_or_exit(app, "--reference", reference_text);
     std::vector<Row> rows;
     {
@@ -148,13 +144,13 @@ int samplers_main(int argc, char** argv) {
 
     auto model = tp::Model::load(model_path);
     const tp::ModelConfig& c = model->config();
-    tp_cli::LoadedObservation single;
+    std::unique_ptr<tp_cli::LoadedObservation> single;
     tp::Episode ep;
     if (episode) {
         ep = tp::read_episode(episode_dir);
         tp::check_episode_for_model(ep, *model);
     } else {
-        tp_cli::load_observation(in, proprio, c, single);
+        single = tp_cli::load_observation(in, *model);
     }
     const int n_samples = episode ? ep.n_steps() : 1;
 
@@ -173,7 +169,7 @@ int samplers_main(int argc, char** argv) {
             frame = tp::load_episode_frame(ep, o);
             tp::policy_encode(*model, state, tp::episode_observation(ep, o, frame, *model, in.seed), opt, encoded);
         } else {
-            tp::policy_encode(*model, state, single.obs, opt, encoded);
+            tp::policy_encode(*model, state, single->obs, opt, encoded);
         }
         tp::policy_sample(*model, state, reference, false, ref);
         accumulate(ref_row, ref, ref);
