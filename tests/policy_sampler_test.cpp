@@ -3,6 +3,7 @@
 // users through the run CLI and the C API.
 #include <cmath>
 #include <cstring>
+#include <stdexcept>
 
 #include <gtest/gtest.h>
 #include <nlohmann/json.hpp>
@@ -22,38 +23,24 @@ using tp_test::make_inputs;
 
 const char* kReference = "cvode-bdf:1e-10:1e-12";
 
-double max_abs_diff(const std::vector<float>& a, const std::vector<float>& b) {
-    double d = 0;
-    for (size_t i = 0; i < a.size(); ++i) d = std::max(d, std::fabs(double(a[i]) - double(b[i])));
-    return d;
-}
+using tp_test::max_abs_diff;  // NaN-aware: a non-finite action fails every bound below
 
 struct TestModel {
     std::string name, path;
 };
 
-// The synthetic tiny model and, when the team's shared data is present, the trained tiny checkpoint.
+// The synthetic tiny model and the trained tiny checkpoint (committed under tests/data/trained-tiny).
 std::vector<TestModel> test_models() {
-    std::vector<TestModel> out = {{"synthetic tiny", tp_test::tiny_models().gguf}};
     static std::string trained = [] {
-        const std::string dir = tp_test::shared_dir() + "/testdata/trained-tiny";
-        for (const std::string& f : tp_test::file_exists(dir) ? tp_test::list_dir(dir) : std::vector<std::string>()) {
-            if (f.size() < 5 || f.substr(f.size() - 5) != ".ckpt") continue;
-            const std::string out = tp_test::temp_dir("trained-tiny") + "/trained.gguf";
-            auto r = tp_test::run(tp_test::cli() + " convert '" + dir + "/" + f + "' --out '" + out +
-                                  "' --type f32 --embed-type f32 --quiet --tokenizer '" + tp_test::source_dir() +
-                                  "/tests/data/florence2/tokenizer.json'");
-            if (r.exit_code == 0) return out;
-            ADD_FAILURE() << "converting the trained tiny checkpoint failed: " << r.err;
-        }
-        return std::string();
+        const std::string ckpt = tp_test::source_dir() + "/tests/data/trained-tiny/thinkproprio-tiny-toy.ckpt";
+        const std::string out = tp_test::temp_dir("trained-tiny") + "/trained.gguf";
+        auto r = tp_test::run(tp_test::cli() + " convert '" + ckpt + "' --out '" + out +
+                              "' --type f32 --embed-type f32 --quiet --tokenizer '" + tp_test::source_dir() +
+                              "/tests/data/florence2/tokenizer.json'");
+        if (r.exit_code != 0) throw std::runtime_error("converting the trained tiny checkpoint failed: " + r.err);
+        return out;
     }();
-    if (!trained.empty())
-        out.push_back({"trained tiny", trained});
-    else
-        std::printf("[ SKIPPED  ] the trained tiny checkpoint (../shared/testdata/trained-tiny/*.ckpt) is absent: "
-                    "only the synthetic tiny model is sampled\n");
-    return out;
+    return {{"synthetic tiny", tp_test::tiny_models().gguf}, {"trained tiny", trained}};
 }
 
 TEST(PolicySampler, DefaultIsFlowersEulerLoopBitForBit) {

@@ -14,6 +14,7 @@
 #include "runtime/samplers/sampler.h"
 #include "tests/test_expect.h"
 #include "tests/test_util.h"
+#include "tests/test_util.h"
 
 namespace {
 
@@ -86,7 +87,7 @@ Outcome solve(const std::string& spec_text) {
     tp::SamplerWorkspace ws;
     Outcome o;
     tp::sample_flow(tp::parse_sampler_spec(spec_text), f, z.data(), Field::kDim, ws, o.stats);
-    for (int i = 0; i < Field::kDim; ++i) o.err = std::max(o.err, std::fabs(z[i] - z0[i]));
+    for (int i = 0; i < Field::kDim; ++i) o.err = tp_test::max_nan(o.err, std::fabs(z[i] - z0[i]));
     if constexpr (std::is_same_v<Field, LinearField>) o.times = f.times;
     return o;
 }

@@ -1,4 +1,4 @@
-// The documented `--seed` noise generator (README "run details", runtime/sampler.h: SplitMix64 words,
+// The documented `--seed` noise generator (README "run details", runtime/samplers/sampler.h: SplitMix64 words,
 // u = (w >> 11) * 2^-53, Box-Muller pairs in double, rounded to float) against known answers computed from that
 // definition by an independent implementation (tests/reference/make_noise_golden.py, Python), bit for bit; and the
 // CLI's `run --seed N` uses exactly this noise.
@@ -10,7 +10,7 @@
 #include <nlohmann/json.hpp>
 
 #include "formats/npy.h"
-#include "runtime/sampler.h"
+#include "runtime/samplers/sampler.h"
 #include "tests/test_util.h"
 
 namespace {

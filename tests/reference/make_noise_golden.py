@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
 """Writes tests/data/seed_noise_golden.json: known answers for the `--seed` noise generator, computed here from its
-documented definition (README, runtime/sampler.h), not from the C++:
+documented definition (README, runtime/samplers/sampler.h), not from the C++:
   SplitMix64 (Steele, Lea, Flood 2014): state += 0x9E3779B97F4A7C15; z = state;
       z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9; z = (z ^ (z >> 27)) * 0x94D049BB133111EB; word = z ^ (z >> 31)
   u = (word >> 11) * 2^-53; per pair (u1, u2): r = sqrt(-2 ln(1 - u1)), z0 = r cos(2 pi u2), z1 = r sin(2 pi u2),
