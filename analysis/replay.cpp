@@ -35,6 +35,7 @@ void replay_episode(const Model& m, const std::string& model_name, const Episode
 StepRecord step_record(const StepIdentity& id, const PolicyResult& r) {
     StepRecord s;
     s.id = id;
+    s.sampler = r.sampler;
     s.kept_lang = r.kept_lang;
     s.kept_prop = r.kept_prop;
     s.kept = r.kept;

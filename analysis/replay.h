@@ -15,7 +15,7 @@ namespace tp {
 struct ReplayOptions {
     int threads = 1;
     uint64_t seed_base = 0;
-    PolicyOptions policy;  // image_size, n_steps (0: the model's)
+    PolicyOptions policy;  // image_size (0: the model's), sampler (default: the model's)
 };
 
 // Runs the steps listed in `steps` (each in [0, n_steps)) in the order given and calls on_step after each.

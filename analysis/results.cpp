@@ -123,6 +123,7 @@ StepRecord parse_results_line(const std::string& line, const std::string& file, 
     r.id.image_size = int_field(j, "image_size", where, 1);
     r.id.n_visual_tokens = int_field(j, "n_visual_tokens", where, 1);
     visual_grid_from_count(r.id.n_visual_tokens, where);
+    if (j.contains("sampler")) r.sampler = string_field(j, "sampler", where);
     const auto& kept = field(j, "kept", where);
     if (!kept.is_object()) fail(where, ": field \"kept\" must be an object {lang, prop, union}");
     const int n = r.id.n_visual_tokens;
@@ -169,9 +170,9 @@ std::vector<StepRecord> complete_episode(const ResultsFile& f) {
         const StepIdentity& id = f.steps[i].id;
         const std::string where = f.path + ":" + std::to_string(i + 1);
         if (id.episode != first.episode || id.n_steps != first.n_steps || id.model != first.model ||
-            id.n_visual_tokens != first.n_visual_tokens)
-            fail(where, ": episode / n_steps / model / n_visual_tokens differ from line 1 (one results file holds one "
-                 "replay of one episode)");
+            id.n_visual_tokens != first.n_visual_tokens || f.steps[i].sampler != f.steps[0].sampler)
+            fail(where, ": episode / n_steps / model / n_visual_tokens / sampler differ from line 1 (one results file "
+                 "holds one replay of one episode)");
         if (by_step[static_cast<size_t>(id.step)]) fail(where, ": step ", id.step, " appears twice");
         by_step[static_cast<size_t>(id.step)] = &f.steps[i];
     }

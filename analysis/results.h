@@ -38,11 +38,12 @@ std::string results_line(const StepIdentity& id, const PolicyResult& r, const Mo
 // What the analysis tools read back from a line.
 struct StepRecord {
     StepIdentity id;
+    std::string sampler;  // the spec that ran (canonical, "euler:4"); "" in files written before samplers existed
     std::vector<int> kept_lang, kept_prop, kept;  // sorted, unique, in [0, n_visual_tokens)
 };
 
-// Parses and checks one line (fields present and typed, kept indices in range, union = lang | prop); errors name
-// file:line and the field.
+// Parses and checks one line (fields present and typed, kept indices in range, union = lang | prop; "sampler", when
+// present, a string); errors name file:line and the field.
 StepRecord parse_results_line(const std::string& line, const std::string& file, int line_no);
 
 struct ResultsFile {
@@ -54,7 +55,7 @@ struct ResultsFile {
 ResultsFile read_results(const std::string& path, bool allow_partial_last = false);
 
 // One episode's steps 0 .. n_steps - 1 in order, from a results file that must hold exactly those (one episode, one
-// model, one N_v); errors say which step is missing or repeated.
+// model, one N_v, one sampler); errors say which step is missing or repeated.
 std::vector<StepRecord> complete_episode(const ResultsFile& f);
 
 // Grid side g of a view given N_v = 2 (1 + g * g); an error when N_v has another form.

@@ -122,12 +122,70 @@ TEST(Replay, ResumeFinishesAnInterruptedReplay) {
     EXPECT_EQ(r.exit_code, 1);
     EXPECT_NE(r.err.find(out + ":1: seed is 0, this replay's is 100"), std::string::npos) << r.err;
     EXPECT_EQ(tp_test::read_file(out), before);
+    // so is another sampler; --steps 4 is the model's default, euler:4, so it resumes (nothing left to run)
+    r = tp_test::run(replay_cmd("toy-5003", out, " --resume --sampler rk4:2"));
+    EXPECT_EQ(r.exit_code, 1);
+    EXPECT_NE(r.err.find(out + ":1: sampler is euler:4, this replay's is rk4:2"), std::string::npos) << r.err;
+    EXPECT_EQ(tp_test::read_file(out), before);
+    r = tp_test::run(replay_cmd("toy-5003", out, " --resume --steps 4"));
+    EXPECT_EQ(r.exit_code, 0) << r.err;
+    EXPECT_EQ(tp_test::read_file(out), before);
     r = tp_test::run(replay_cmd("toy-5001", out, " --resume"));
     EXPECT_EQ(r.exit_code, 1);
     EXPECT_NE(r.err.find("episode is toy-5003, this replay's is toy-5001"), std::string::npos) << r.err;
     // --resume needs --out
     r = tp_test::run(tp_test::cli() + " replay '" + fixture().gguf + "' --episode '" + fixture().episodes + "/toy-5003' --resume");
     EXPECT_EQ(r.exit_code, 2);
+}
+
+// --sampler: every line records the spec that ran and its NFE; the kept tokens do not depend on the sampler (the
+// selection runs before it), the actions do; --resume continues only a replay with the same sampler, and refuses a
+// file whose lines do not record one (written before samplers existed).
+TEST(Replay, SamplerIsRecordedAndResumeKeepsIt) {
+    const std::string dir = tp_test::temp_dir("replay-sampler"), out = dir + "/heun.jsonl";
+    auto r = tp_test::run(replay_cmd("toy-5003", out, " --sampler heun:2 --quiet"));
+    ASSERT_EQ(r.exit_code, 0) << r.err;
+    const auto heun = read_jsonl(out), euler = read_jsonl(replay_5003());
+    ASSERT_EQ(heun.size(), 28u);
+    bool actions_differ = false;
+    for (size_t k = 0; k < heun.size(); ++k) {
+        EXPECT_EQ(heun[k]["sampler"].get<std::string>(), "heun:2");
+        EXPECT_EQ(heun[k]["nfe"].get<int>(), 4);
+        EXPECT_EQ(euler[k]["sampler"].get<std::string>(), "euler:4");
+        EXPECT_EQ(heun[k]["kept"], euler[k]["kept"]) << k;
+        actions_differ = actions_differ || heun[k]["actions_preclamp"] != euler[k]["actions_preclamp"];
+    }
+    EXPECT_TRUE(actions_differ);
+    // interrupted after 10 steps, resumed with the same sampler: the same file as the uninterrupted replay
+    const std::string full = tp_test::read_file(out), part = dir + "/part.jsonl";
+    size_t cut = 0;
+    for (int i = 0; i < 10; ++i) cut = full.find('\n', cut) + 1;
+    tp_test::write_file(part, full.substr(0, cut));
+    r = tp_test::run(replay_cmd("toy-5003", part, " --resume --quiet"));  // the default, euler:4: refused
+    EXPECT_EQ(r.exit_code, 1);
+    EXPECT_NE(r.err.find(part + ":1: sampler is heun:2, this replay's is euler:4"), std::string::npos) << r.err;
+    EXPECT_EQ(tp_test::read_file(part), full.substr(0, cut));
+    r = tp_test::run(replay_cmd("toy-5003", part, " --resume --quiet --sampler heun:2"));
+    ASSERT_EQ(r.exit_code, 0) << r.err;
+    const auto resumed = read_jsonl(part);
+    ASSERT_EQ(resumed.size(), heun.size());
+    for (size_t k = 0; k < resumed.size(); ++k) EXPECT_EQ(without_timings(resumed[k]), without_timings(heun[k])) << k;
+    // lines without a sampler field: not known to be this replay's
+    nlohmann::json old_line = heun[0];
+    old_line.erase("sampler");
+    const std::string old_file = dir + "/old.jsonl";
+    tp_test::write_file(old_file, old_line.dump() + "\n");
+    r = tp_test::run(replay_cmd("toy-5003", old_file, " --resume --quiet --sampler heun:2"));
+    EXPECT_EQ(r.exit_code, 1);
+    EXPECT_NE(r.err.find(old_file + ":1: sampler is not recorded"), std::string::npos) << r.err;
+    // a bad spec, or --sampler with --steps: argument errors, nothing written
+    const std::string none = dir + "/none.jsonl";
+    r = tp_test::run(replay_cmd("toy-5003", none, " --sampler rk5:4"));
+    EXPECT_EQ(r.exit_code, 2);
+    EXPECT_NE(r.err.find("rk5:4"), std::string::npos) << r.err;
+    r = tp_test::run(replay_cmd("toy-5003", none, " --sampler rk4:2 --steps 4"));
+    EXPECT_EQ(r.exit_code, 2);
+    EXPECT_FALSE(fs::exists(none));
 }
 
 TEST(Replay, BadEpisodeWritesNothing) {

@@ -221,6 +221,14 @@ TEST(Results, BadFilesNameFileLineAndField) {
     expect_results_error(ok, {"PATH", "step 1 of 2 is missing"}, true);
     expect_results_error(ok + ok, {":2:", "step 0 appears twice"}, true);
     expect_results_error(ok + line("B", 1, 2, "x", {1}, {}), {":2:", "differ from line 1"}, true);
+    // the sampler: optional (files from before samplers lack it), a string when present, one per file
+    auto s = nlohmann::json::parse(ok);
+    s["sampler"] = 4;
+    expect_results_error(s.dump() + "\n", {":1:", "field \"sampler\" must be a string"});
+    s["sampler"] = "euler:4";
+    auto s1 = nlohmann::json::parse(line("A", 1, 2, "x", {1}, {}));
+    s1["sampler"] = "rk4:2";
+    expect_results_error(s.dump() + "\n" + s1.dump() + "\n", {":2:", "sampler differ from line 1"}, true);
 }
 
 TEST(Results, PartialLastLineCanBeSkipped) {

@@ -22,9 +22,10 @@ namespace {
 namespace fs = std::filesystem;
 
 // The steps an earlier replay into `out` finished, after checking that each line is this replay's (same episode,
-// model, seed, instruction, image size). A partial last line (an interrupted write) is cut off the file.
+// model, seed, instruction, image size, and sampler: the canonical spec that ran). A partial last line (an
+// interrupted write) is cut off the file.
 std::set<int> finished_steps(const std::string& out, const tp::Episode& ep, const std::string& model_name,
-                             const tp::ReplayOptions& opt, int image_size) {
+                             const tp::ReplayOptions& opt, int image_size, const std::string& sampler) {
     std::set<int> done;
     tp::ResultsFile f = tp::read_results(out, /*allow_partial_last=*/true);
     for (size_t i = 0; i < f.steps.size(); ++i) {
@@ -42,6 +43,9 @@ std::set<int> finished_steps(const std::string& out, const tp::Episode& ep, cons
         if (id.seed != seed) differs("seed", std::to_string(id.seed), std::to_string(seed) + " (--seed)");
         if (id.instruction != ep.instructions[static_cast<size_t>(id.step)])
             differs("instruction", "'" + id.instruction + "'", "'" + ep.instructions[static_cast<size_t>(id.step)] + "'");
+        const std::string& was = f.steps[i].sampler;
+        if (was != sampler)
+            differs("sampler", was.empty() ? "not recorded (written before samplers existed)" : was, sampler);
         if (!done.insert(id.step).second) tp::fail("--resume: ", where, ": step ", id.step, " appears twice");
     }
     if (f.truncated_last_line) {
@@ -55,8 +59,8 @@ std::set<int> finished_steps(const std::string& out, const tp::Episode& ep, cons
 
 int replay_main(int argc, char** argv) {
     CLI::App app("Run the policy on every step of an episode folder (docs/episodes.md) and write one JSON line per "
-                 "step: run --json's fields plus episode, step, n_steps, seed, instruction, model, image_size, "
-                 "n_visual_tokens. Step k draws its noise from seed S + k.",
+                 "step: run --json's fields (the sampler that ran among them) plus episode, step, n_steps, seed, instruction, "
+                 "model, image_size, n_visual_tokens. Step k draws its noise from seed S + k.",
                  "thinkproprio replay");
     std::string model_path, episode_dir, out_path;
     tp::ReplayOptions opt;
@@ -65,17 +69,17 @@ int replay_main(int argc, char** argv) {
     app.add_option("--episode", episode_dir, "episode folder (instruction.txt, proprio.txt, static/, gripper/)")
         ->required();
     app.add_option("--out", out_path, "results file (JSON Lines); default: standard output");
-    app.add_flag("--resume", resume, "keep the steps already in --out (checked to be this replay's) and run the rest");
+    app.add_flag("--resume", resume, "keep the steps already in --out (checked to be this replay's: episode, model, "
+                 "seed, image size, sampler) and run the rest");
     app.add_option("--seed", opt.seed_base, "noise seed of step 0; step k uses seed + k (default 0)");
     app.add_option("--threads", opt.threads, "worker threads")->check(CLI::Range(1, 256));
     app.add_option("--image-size", opt.policy.image_size, "bring images to this size (default: the model's)")
         ->check(CLI::Range(16, 4096));
-    int steps = 0;
-    app.add_option("--steps", steps, "Euler steps (default: the model's num_sampling_steps)")
-        ->check(CLI::Range(1, 100000));
+    tp_cli::SamplerArgs sampler;
+    tp_cli::add_sampler_options(app, sampler);
     app.add_flag("--quiet", quiet, "no progress bar");
     tp_cli::parse_or_exit(app, argc, argv);
-    opt.policy.sampler = tp_cli::sampler_option(app, std::string(), steps);
+    opt.policy.sampler = tp_cli::sampler_option(app, sampler);
     if (resume && out_path.empty()) {
         std::fprintf(stderr, "%s: --resume needs --out (see --help)\n", app.get_name().c_str());
         return 2;
@@ -89,7 +93,10 @@ int replay_main(int argc, char** argv) {
     const int image_size = opt.policy.image_size > 0 ? opt.policy.image_size : model->config().image_size;
 
     std::set<int> done;
-    if (resume && fs::exists(out_path)) done = finished_steps(out_path, ep, model_name, opt, image_size);
+    const std::string sampler_text =
+        tp::sampler_spec_string(tp::resolve_sampler_spec(opt.policy.sampler, model->config().num_sampling_steps));
+    if (resume && fs::exists(out_path))
+        done = finished_steps(out_path, ep, model_name, opt, image_size, sampler_text);
     std::vector<int> todo;
     for (int k = 0; k < ep.n_steps(); ++k)
         if (!done.count(k)) todo.push_back(k);

@@ -67,19 +67,17 @@ int run_main(int argc, char** argv) {
 
     CLI::App app("Run the policy on one observation: two camera images, an instruction and a robot state.",
                  "thinkproprio run");
-    std::string model_path, dump_dir, sampler;
+    std::string model_path, dump_dir;
     tp_cli::ObservationArgs obs_args;
-    int threads = 1, image_size = 0, steps = 0, repeat = 1;
+    int threads = 1, image_size = 0, repeat = 1;
     bool json = false;
     app.add_option("model", model_path, "model.gguf (from thinkproprio convert)")->required()->check(CLI::ExistingFile);
     tp_cli::add_observation_options(app, obs_args);
     app.add_option("--threads", threads, "worker threads")->check(CLI::Range(1, 256));
     app.add_option("--image-size", image_size, "bring images to this size (default: the model's image_size)")
         ->check(CLI::Range(16, 4096));
-    auto* steps_opt = app.add_option("--steps", steps, "Euler steps: the same as --sampler euler:N")
-                          ->check(CLI::Range(1, 100000));
-    app.add_option("--sampler", sampler, std::string("flow sampler (default: euler with the model's "
-                   "num_sampling_steps): ") + tp::sampler_spec_help())->excludes(steps_opt);
+    tp_cli::SamplerArgs sampler;
+    tp_cli::add_sampler_options(app, sampler);
     app.add_option("--repeat", repeat, "run the step N times on the same state (the first run pays for page faults "
                    "on the mapped weights); timings are those of the last run")->check(CLI::Range(1, 10000));
     app.add_flag("--json", json, "print one JSON object");
@@ -88,7 +86,7 @@ int run_main(int argc, char** argv) {
     shield.add_options(app, "--shield-policy", false);
     tp_cli::parse_or_exit(app, static_cast<int>(cargs.size()), cargs.data());
     if (!tp_cli::parse_observation_args(app, obs_args)) return 2;
-    const tp::SamplerSpec spec = tp_cli::sampler_option(app, sampler, steps);
+    const tp::SamplerSpec spec = tp_cli::sampler_option(app, sampler);
 
     auto model = tp::Model::load(model_path);
     const tp::ModelConfig& c = model->config();
