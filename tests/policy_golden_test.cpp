@@ -16,6 +16,7 @@
 #include <gtest/gtest.h>
 #include <nlohmann/json.hpp>
 
+#include "base/error.h"
 #include "formats/gguf.h"
 #include "formats/npy.h"
 #include "kernels/kernels.h"
@@ -166,7 +167,11 @@ Report run_case(const std::string& name, const std::string& gguf_override = "", 
     opt.keep_intermediates = true;
     tp::PolicyState state(*model, 2);
     tp::PolicyResult& r = rep.result;
-    tp::policy_predict(*model, state, obs, opt, r);
+    try {
+        tp::policy_predict(*model, state, obs, opt, r);
+    } catch (const tp::Error& e) {  // e.g. the sampler refusing a non-finite velocity; the stages before it still
+        rep.fail(std::string("predict: ") + e.what());  // left their intermediates in r, compared below
+    }
 
     same(rep, "token_ids", r.token_ids, meta["token_ids"].get<std::vector<int32_t>>());
     same(rep, "n_visual_tokens", r.n_visual_tokens, meta["n_visual_tokens"].get<int>());
@@ -205,8 +210,9 @@ Report run_case(const std::string& name, const std::string& gguf_override = "", 
         if (!std::strcmp(n, "context")) got = &r.context;
         close(rep, dir, meta, n, *got);
     }
-    for (int k = 0; k < std::min<int>(steps, r.velocities.size()); ++k)
-        close(rep, dir, meta, "velocity_step" + std::to_string(k), r.velocities[k]);
+    for (int k = 0; k < steps; ++k)  // a velocity the run did not produce fails as 0 values
+        close(rep, dir, meta, "velocity_step" + std::to_string(k),
+              k < static_cast<int>(r.velocities.size()) ? r.velocities[k] : std::vector<float>());
     close(rep, dir, meta, "actions_preclamp", r.actions_preclamp);
     close(rep, dir, meta, "actions", r.actions);
     return rep;
@@ -269,7 +275,9 @@ TEST(PolicyGoldenSet, CoversTheRequiredCases) {
 }
 
 // The checks above cannot pass on NaN: a NaN written into one weight of the text encoder (after the vision tower and
-// the selector) makes every comparison downstream of it fail, while those upstream still pass.
+// the selector) makes every comparison downstream of it fail, while those upstream still pass. The sampler refuses
+// the first non-finite velocity (a NaN chunk never reaches a caller), so the prediction is an error, and the later
+// velocities and the actions fail as not produced.
 TEST(PolicyGoldenChecks, ANaNInOneStageFailsEveryCheckDownstream) {
     EXPECT_FALSE(tp_test::within(std::nan(""), 1.0));
     EXPECT_TRUE(std::isnan(tp_test::max_abs_diff(std::vector<float>{0, NAN}, std::vector<float>{0, 0})));
@@ -294,11 +302,16 @@ TEST(PolicyGoldenChecks, ANaNInOneStageFailsEveryCheckDownstream) {
     for (const auto& f : rep.failures) failed.insert(f.substr(0, f.find(':')));
     for (const char* upstream : {"pixel_static", "davit_static", "visual_tokens", "encoder_input", "context_token"})
         EXPECT_FALSE(failed.count(upstream)) << upstream << " is upstream of the poisoned weight";
-    for (const char* downstream : {"encoder_output", "context", "velocity_step0", "velocity_step3", "actions_preclamp",
-                                   "actions"}) {
+    for (const char* downstream : {"encoder_output", "context", "velocity_step0"}) {
         EXPECT_TRUE(failed.count(downstream)) << downstream << " passed with a NaN upstream";
-        EXPECT_TRUE(std::isnan(rep.diff.at(downstream))) << downstream;
+        EXPECT_TRUE(rep.diff.count(downstream) && std::isnan(rep.diff.at(downstream))) << downstream;
     }
+    for (const char* not_produced : {"velocity_step1", "velocity_step3", "actions_preclamp", "actions"})
+        EXPECT_TRUE(failed.count(not_produced)) << not_produced << " passed with a NaN upstream";
+    ASSERT_TRUE(failed.count("predict"));
+    bool named = false;
+    for (const auto& f : rep.failures) named = named || f.find("velocity at t = 1 is not finite") != std::string::npos;
+    EXPECT_TRUE(named) << "the error names the sampler's non-finite velocity";
 }
 
 // Quantized models end to end against the float64 reference on the trained checkpoint's three cases (weights and

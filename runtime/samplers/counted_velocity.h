@@ -19,11 +19,11 @@ struct CountedVelocity {
     void operator()(const float* z, double t, float* v) {
         velocity(z, t, v);
         ++stats.nfe;
+        if (record) record->emplace_back(v, v + dim);  // before the check: the failing velocity is kept for debugging
         for (int i = 0; i < dim; ++i)
             if (!std::isfinite(v[i]))
                 fail("sampler ", sampler_spec_string(spec), ": the velocity at t = ", t, " is not finite (index ", i,
                      ")");
-        if (record) record->emplace_back(v, v + dim);
     }
 };
 
