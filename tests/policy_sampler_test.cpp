@@ -179,6 +179,24 @@ TEST(PolicySampler, RunCliTakesSamplerAndStepsAndReportsNfe) {
     EXPECT_NE(both.err.find("excludes"), std::string::npos) << both.err;
 }
 
+// bench --sampler: the timed steps run that sampler, and --json reports it with its NFE and the sampler's stage.
+TEST(PolicySampler, BenchCliTakesSampler) {
+    const std::string base = tp_test::cli() + " bench '" + tp_test::tiny_models().gguf + "' --threads 1 --steps 1 "
+                             "--warmup 0 --json ";
+    auto r = tp_test::run(base + "--sampler heun:3");
+    ASSERT_EQ(r.exit_code, 0) << r.err;
+    auto j = nlohmann::json::parse(r.out);
+    EXPECT_EQ(j["sampler"], "heun:3");
+    EXPECT_EQ(j["nfe"], 6);
+    EXPECT_EQ(j["sampler_stats"]["steps"], 3);
+    EXPECT_TRUE(j["thinkproprio"][0]["mean_ms"].contains("sampler"));
+    auto d = nlohmann::json::parse(tp_test::run(base).out);
+    EXPECT_EQ(d["sampler"], "euler:4");
+    r = tp_test::run(base + "--sampler rk5:4");
+    EXPECT_EQ(r.exit_code, 2);
+    EXPECT_NE(r.err.find("'rk5:4'"), std::string::npos) << r.err;
+}
+
 TEST(PolicySampler, CApiSamplerFieldAndStats) {
     tp_model* model = nullptr;
     ASSERT_EQ(tp_model_load(tp_test::tiny_models().gguf.c_str(), tp_model_default_params(), &model), TP_OK);
