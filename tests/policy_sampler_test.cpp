@@ -220,13 +220,7 @@ TEST(PolicySampler, CApiSamplerFieldAndStats) {
     EXPECT_EQ(tp_last_sampler_stats(ctx, &stats), TP_ERR_INVALID_ARGUMENT);
 
     tp_test::Inputs in = make_inputs(224, 26);
-    tp_observation o{};
-    o.static_view = {in.a.data(), 224, 224, 3};
-    o.gripper_view = {in.b.data(), 224, 224, 3};
-    o.instruction = in.obs.instruction.c_str();
-    o.proprio = in.obs.proprio.data();
-    o.n_proprio = 15;
-    o.seed = in.obs.seed;
+    tp_observation o = tp_test::c_observation(in);
     float actions[70];
     ASSERT_EQ(tp_predict(ctx, &o, actions, 70), TP_OK) << tp_last_error(ctx);
     ASSERT_EQ(tp_last_sampler_stats(ctx, &stats), TP_OK);

@@ -386,13 +386,7 @@ TEST(CApi, PredictsAndReportsErrors) {
     cp.n_threads = 2;
     ASSERT_EQ(tp_context_new(model, cp, &ctx), TP_OK);
     Inputs in = make_inputs(224, 10);
-    tp_observation o{};
-    o.static_view = {in.a.data(), 224, 224, 3};
-    o.gripper_view = {in.b.data(), 224, 224, 3};
-    o.instruction = in.obs.instruction.c_str();
-    o.proprio = in.obs.proprio.data();
-    o.n_proprio = 15;
-    o.seed = in.obs.seed;
+    tp_observation o = tp_test::c_observation(in);
     float actions[70];
     EXPECT_EQ(tp_predict(ctx, &o, actions, 69), TP_ERR_INVALID_ARGUMENT);
     ASSERT_EQ(tp_predict(ctx, &o, actions, 70), TP_OK) << tp_last_error(ctx);

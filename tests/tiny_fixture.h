@@ -9,6 +9,7 @@
 
 #include "runtime/policy.h"
 #include "tests/test_util.h"
+#include "thinkproprio.h"
 
 namespace tp_test {
 
@@ -64,6 +65,18 @@ inline Inputs make_inputs(int size, int seed, const std::string& instruction = "
     for (int k = 0; k < 15; ++k) in.obs.proprio.push_back(0.3 * std::sin(k + seed) - 0.1 * k);
     in.obs.seed = 1234 + seed;
     return in;
+}
+
+// The C API's view of in (pointers into it; in must outlive the result): both views, instruction, proprio, seed.
+inline tp_observation c_observation(const Inputs& in) {
+    tp_observation o{};
+    o.static_view = {in.a.data(), in.obs.static_width, in.obs.static_height, 3};
+    o.gripper_view = {in.b.data(), in.obs.gripper_width, in.obs.gripper_height, 3};
+    o.instruction = in.obs.instruction.c_str();
+    o.proprio = in.obs.proprio.data();
+    o.n_proprio = static_cast<int>(in.obs.proprio.size());
+    o.seed = in.obs.seed;
+    return o;
 }
 
 }  // namespace tp_test
