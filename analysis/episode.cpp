@@ -8,6 +8,7 @@
 #include <filesystem>
 #include <map>
 
+#include "analysis/image_file.h"
 #include "base/error.h"
 #include "formats/text_file.h"
 

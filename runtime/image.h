@@ -1,4 +1,5 @@
-// Image input (spec 2): decode (OpenCV), resize the way FLOWER's torchvision Resize(size, antialias=True) does on a
+// Image input (spec 2): RGB pixels in (decoding image files is analysis/image_file.h, above the runtime: the runtime
+// and the shared library need no codec), resize the way FLOWER's torchvision Resize(size, antialias=True) does on a
 // uint8 image (separable antialiased bilinear, width pass then height pass, rounded back to uint8), then /255 and the
 // CLIP mean / std, giving the 3 x S x S float input of the vision tower.
 #pragma once
@@ -12,9 +13,6 @@ struct RgbImage {
     int width = 0, height = 0;
     std::vector<uint8_t> rgb;  // height x width x 3, RGB order
 };
-
-// Decodes PNG / JPEG / anything OpenCV reads; grey images become RGB, alpha is dropped. Errors name the path.
-RgbImage load_image(const std::string& path);
 
 // torchvision-style antialiased bilinear resize of an RGB uint8 image (align_corners = False), result rounded to
 // uint8 (round half to even, as torch.round) like torchvision does for uint8 tensors.

@@ -19,6 +19,7 @@
 #include "formats/gguf.h"
 #include "formats/npy.h"
 #include "kernels/kernels.h"
+#include "analysis/image_file.h"
 #include "runtime/image.h"
 #include "runtime/model.h"
 #include "runtime/policy.h"

@@ -17,6 +17,7 @@
 
 #include "base/error.h"
 #include "kernels/kernels.h"
+#include "analysis/image_file.h"
 #include "runtime/image.h"
 #include "runtime/model.h"
 #include "runtime/policy.h"

@@ -3,6 +3,7 @@
 #include <cstdio>
 #include <cstdlib>
 
+#include "analysis/image_file.h"
 #include "base/error.h"
 #include "formats/npy.h"
 

@@ -11,6 +11,7 @@
 #include "analysis/results.h"
 #include "base/error.h"
 #include "formats/npy.h"
+#include "analysis/image_file.h"
 #include "runtime/image.h"
 #include "runtime/model.h"
 #include "runtime/policy.h"
