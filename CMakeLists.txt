@@ -4,6 +4,11 @@ project(thinkproprio VERSION 0.1.0 LANGUAGES C CXX)
 set(CMAKE_CXX_STANDARD 17)
 set(CMAKE_CXX_STANDARD_REQUIRED ON)
 set(CMAKE_POSITION_INDEPENDENT_CODE ON)
+# Hidden by default: libthinkproprio.so exports the C API only (include/thinkproprio.h marks it default visibility;
+# cmake/library.cmake adds a version script and tests/library_test.cpp checks `nm -D`).
+set(CMAKE_C_VISIBILITY_PRESET hidden)
+set(CMAKE_CXX_VISIBILITY_PRESET hidden)
+set(CMAKE_VISIBILITY_INLINES_HIDDEN ON)
 if(NOT CMAKE_BUILD_TYPE)
   set(CMAKE_BUILD_TYPE Release CACHE STRING "" FORCE)
 endif()
@@ -91,13 +96,13 @@ tp_add_layer(base)
 tp_add_layer(formats   PACKAGES nlohmann_json::nlohmann_json)
 tp_add_layer(shield    PACKAGES nlohmann_json::nlohmann_json ccd)  # safety shield: scene, motion model, libccd checks
 tp_add_layer(kernels   PACKAGES Threads::Threads)
-tp_add_layer(runtime   PACKAGES nlohmann_json::nlohmann_json Eigen3::Eigen ${OpenCV_LIBS} SUNDIALS::arkode
+tp_add_layer(runtime   PACKAGES nlohmann_json::nlohmann_json Eigen3::Eigen SUNDIALS::arkode
                                 SUNDIALS::cvode SUNDIALS::nvecserial SUNDIALS::sunnonlinsolfixedpoint ccd)
-target_include_directories(tp_runtime PUBLIC ${OpenCV_INCLUDE_DIRS})
 tp_add_layer(converter PACKAGES nlohmann_json::nlohmann_json)
-tp_add_layer(analysis)   # episode folders, results files, selection statistics, overlays (used by the tools)
+tp_add_layer(analysis  PACKAGES ${OpenCV_LIBS})  # image files, episode folders, overlays (used by the tools)
+target_include_directories(tp_analysis PUBLIC ${OpenCV_INCLUDE_DIRS})
 
-# Every library layer: what the tools, tests and examples link.
+# Every library layer: what the tools and tests link (the examples link the shared library).
 add_library(tp_core INTERFACE)
 target_link_libraries(tp_core INTERFACE tp_converter tp_analysis tp_shield)
 
@@ -107,11 +112,17 @@ target_link_libraries(thinkproprio PRIVATE tp_core CLI11::CLI11)
 add_dependencies(thinkproprio tp_layer_check)
 target_compile_definitions(thinkproprio PRIVATE THINKPROPRIO_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
 
-# C API example: a C program using only include/thinkproprio.h (linked as C++ for the static library's runtime).
+# libthinkproprio.so / .a made of the runtime and the layers below it, install rules (the CLI too), the CMake
+# package and thinkproprio.pc.
+include(cmake/library.cmake)
+
+# The examples (programs using only include/thinkproprio.h), linked to the shared library as a user's would be;
+# tests/library_test.cpp also builds examples/ as a project of its own against an installed prefix.
 add_executable(tp_example_predict examples/predict.c)
-target_include_directories(tp_example_predict PRIVATE ${CMAKE_SOURCE_DIR}/include)
-target_link_libraries(tp_example_predict PRIVATE tp_core m)
-set_target_properties(tp_example_predict PROPERTIES LINKER_LANGUAGE CXX C_STANDARD 99)
+target_link_libraries(tp_example_predict PRIVATE thinkproprio_shared)
+set_target_properties(tp_example_predict PROPERTIES C_STANDARD 99 C_EXTENSIONS OFF)
+add_executable(tp_example_two_threads examples/two_threads.cpp)
+target_link_libraries(tp_example_two_threads PRIVATE thinkproprio_shared Threads::Threads)
 
 # Tests: one GoogleTest executable per tests/*_test.cpp, each test case registered with CTest.
 enable_testing()
@@ -124,8 +135,11 @@ foreach(test_src ${TP_TESTS})
   target_compile_definitions(${test_name} PRIVATE
     TP_SOURCE_DIR="${CMAKE_SOURCE_DIR}"
     TP_BINARY_DIR="${CMAKE_BINARY_DIR}" TP_CLI="$<TARGET_FILE:thinkproprio>"
-    TP_EXAMPLE_PREDICT="$<TARGET_FILE:tp_example_predict>" TP_CMAKE_COMMAND="${CMAKE_COMMAND}")
-  add_dependencies(${test_name} thinkproprio tp_example_predict tp_layer_check)
+    TP_EXAMPLE_PREDICT="$<TARGET_FILE:tp_example_predict>" TP_CMAKE_COMMAND="${CMAKE_COMMAND}"
+    TP_EXAMPLE_TWO_THREADS="$<TARGET_FILE:tp_example_two_threads>"
+    TP_SHARED_LIBRARY="$<TARGET_FILE:thinkproprio_shared>" TP_ABI_VERSION=${TP_ABI_VERSION})
+  add_dependencies(${test_name} thinkproprio tp_example_predict tp_example_two_threads thinkproprio_shared
+                   thinkproprio_static tp_layer_check)
   gtest_discover_tests(${test_name} DISCOVERY_MODE PRE_TEST DISCOVERY_TIMEOUT 60
     PROPERTIES TIMEOUT 900)
 endforeach()

@@ -1,8 +1,14 @@
 /* A C program that embeds the policy through include/thinkproprio.h only.
- * usage: predict MODEL.gguf   (runs one step on two synthetic 224 x 224 images and prints the chunk) */
-#include <math.h>
+ *
+ *   predict MODEL.gguf STATIC.ppm GRIPPER.ppm INSTRUCTION [PROPRIO [SEED]]
+ *
+ * STATIC / GRIPPER: binary PPM (P6, 8-bit RGB) camera images, square, any size (resized to the model's);
+ * PROPRIO: the robot state, comma-separated (tp_model_proprio_dim values); SEED: the noise seed (default 0).
+ * Prints the action chunk, one row per line, every value exact (%.9g reads back as the same float), then the
+ * kept visual tokens. Exit status 0 on success, 1 on a failure (the log callback has printed why), 2 on bad usage. */
 #include <stdio.h>
 #include <stdlib.h>
+#include <string.h>
 
 #include "thinkproprio.h"
 
@@ -11,9 +17,43 @@ static void on_log(int level, const char* message, void* user) {
     fprintf(stderr, "[thinkproprio %s] %s\n", level >= 2 ? "error" : level == 1 ? "warning" : "info", message);
 }
 
+/* A binary PPM (P6, maxval 255): the header's numbers, separated by whitespace or # comments, then the pixels. */
+static unsigned char* read_ppm(const char* path, int* width, int* height) {
+    FILE* f = fopen(path, "rb");
+    if (!f) {
+        fprintf(stderr, "%s: cannot open\n", path);
+        return NULL;
+    }
+    int values[3], c = 0;
+    int ok = fgetc(f) == 'P' && fgetc(f) == '6';
+    for (int k = 0; ok && k < 3; ++k) {
+        while ((c = fgetc(f)) == '#' || c == ' ' || c == '\t' || c == '\n' || c == '\r')
+            if (c == '#')
+                while ((c = fgetc(f)) != '\n' && c != EOF) {
+                }
+        ungetc(c, f);
+        ok = fscanf(f, "%d", &values[k]) == 1 && values[k] > 0;
+    }
+    ok = ok && values[2] == 255 && values[0] <= 16384 && values[1] <= 16384 && fgetc(f) != EOF;
+    size_t n = ok ? (size_t)values[0] * (size_t)values[1] * 3 : 0;
+    unsigned char* rgb = ok ? malloc(n) : NULL;
+    if (rgb && fread(rgb, 1, n, f) != n) {
+        free(rgb);
+        rgb = NULL;
+    }
+    fclose(f);
+    if (!rgb) {
+        fprintf(stderr, "%s: not a complete binary PPM (P6, 8-bit)\n", path);
+        return NULL;
+    }
+    *width = values[0];
+    *height = values[1];
+    return rgb;
+}
+
 int main(int argc, char** argv) {
-    if (argc != 2) {
-        fprintf(stderr, "usage: %s MODEL.gguf\n", argv[0]);
+    if (argc < 5 || argc > 7) {
+        fprintf(stderr, "usage: %s MODEL.gguf STATIC.ppm GRIPPER.ppm INSTRUCTION [PROPRIO [SEED]]\n", argv[0]);
         return 2;
     }
     tp_set_log_callback(on_log, NULL);
@@ -28,42 +68,41 @@ int main(int argc, char** argv) {
         return 1;
     }
 
-    enum { S = 224 };
-    static unsigned char static_rgb[S * S * 3], gripper_rgb[S * S * 3];
-    for (int i = 0; i < S * S * 3; ++i) {
-        static_rgb[i] = (unsigned char)(128 + 100 * sin(i * 0.001));
-        gripper_rgb[i] = (unsigned char)(128 + 100 * cos(i * 0.002));
+    tp_observation obs;
+    memset(&obs, 0, sizeof obs);
+    obs.static_view.channels = obs.gripper_view.channels = 3;
+    obs.static_view.rgb = read_ppm(argv[2], &obs.static_view.width, &obs.static_view.height);
+    obs.gripper_view.rgb = read_ppm(argv[3], &obs.gripper_view.width, &obs.gripper_view.height);
+    obs.instruction = argv[4];
+    double proprio[64];
+    for (const char* p = argc > 5 ? argv[5] : ""; *p && obs.n_proprio < 64; ++obs.n_proprio) {
+        char* end;
+        proprio[obs.n_proprio] = strtod(p, &end);
+        p = *end == ',' ? end + 1 : end;
     }
-    const int d_q = tp_model_proprio_dim(model);
-    double* proprio = calloc(d_q > 0 ? (size_t)d_q : 1, sizeof(double));
-
-    tp_observation obs = {0};
-    obs.static_view.rgb = static_rgb;
-    obs.static_view.width = obs.static_view.height = S;
-    obs.static_view.channels = 3;
-    obs.gripper_view = obs.static_view;
-    obs.gripper_view.rgb = gripper_rgb;
-    obs.instruction = "push the red block to the left";
     obs.proprio = proprio;
-    obs.n_proprio = d_q;
-    obs.seed = 7;
+    obs.seed = argc > 6 ? strtoull(argv[6], NULL, 10) : 0;
 
     const int T = tp_model_action_window(model), A = tp_model_action_dim(model);
     float* actions = malloc(sizeof(float) * (size_t)(T * A));
-    tp_status st = tp_predict(ctx, &obs, actions, (size_t)(T * A));
-    if (st != TP_OK) {
-        fprintf(stderr, "predict failed: %s: %s\n", tp_status_string(st), tp_last_error(ctx));
-    } else {
-        int kept[512], n_kept = 0;
-        tp_last_kept_tokens(ctx, kept, 512, &n_kept);
-        for (int t = 0; t < T; ++t) {
-            for (int k = 0; k < A; ++k) printf(" %+.4f", actions[t * A + k]);
-            printf("\n");
-        }
-        printf("kept %d visual tokens\n", n_kept);
+    tp_status st = TP_ERR_INPUT;
+    if (obs.static_view.rgb && obs.gripper_view.rgb) st = tp_predict(ctx, &obs, actions, (size_t)(T * A));
+    if (st == TP_OK) {
+        printf("actions (%d x %d):\n", T, A);
+        for (int t = 0; t < T; ++t)
+            for (int k = 0; k < A; ++k) printf("%.9g%c", actions[t * A + k], k + 1 < A ? ' ' : '\n');
+        int n_kept = 0;
+        tp_last_kept_tokens(ctx, NULL, 0, &n_kept); /* the count first, then a buffer that fits */
+        int* kept = malloc(sizeof(int) * (size_t)(n_kept > 0 ? n_kept : 1));
+        tp_last_kept_tokens(ctx, kept, n_kept, &n_kept);
+        printf("kept %d visual tokens:", n_kept);
+        for (int i = 0; i < n_kept; ++i) printf(" %d", kept[i]);
+        printf("\n");
+        free(kept);
     }
     free(actions);
-    free(proprio);
+    free((void*)obs.static_view.rgb);
+    free((void*)obs.gripper_view.rgb);
     tp_context_free(ctx);
     tp_model_free(model);
     return st == TP_OK ? 0 : 1;

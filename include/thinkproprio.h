@@ -22,6 +22,11 @@
 extern "C" {
 #endif
 
+/* Everything declared here is exported from libthinkproprio.so; the library's other symbols are hidden. */
+#if defined(__GNUC__)
+#pragma GCC visibility push(default)
+#endif
+
 typedef enum {
     TP_OK = 0,
     TP_ERR_INVALID_ARGUMENT = 1, /* a null pointer, a wrong buffer length, a bad parameter */
@@ -178,6 +183,10 @@ typedef struct {
  * n_actions; TP_ERR_INPUT: NaN / Inf in proprio or actions (the chunk is then left unchanged). */
 tp_status tp_check_chunk(const tp_scene* scene, const double* proprio, int n_proprio, float* actions,
                          size_t n_actions, tp_shield_params params, tp_shield_result* result);
+
+#if defined(__GNUC__)
+#pragma GCC visibility pop
+#endif
 
 #ifdef __cplusplus
 }

@@ -310,15 +310,6 @@ TEST(BenchCli, ComparesWithThePyTorchReferenceInTheSameRun) {
     EXPECT_TRUE(tp_test::within(d, 1e-4)) << d;
 }
 
-TEST(CApi, CExampleProgramRuns) {
-    auto r = tp_test::run(std::string(TP_EXAMPLE_PREDICT) + " '" + fixture().gguf + "'");
-    ASSERT_EQ(r.exit_code, 0) << r.err;
-    EXPECT_NE(r.out.find("kept "), std::string::npos) << r.out;
-    auto bad = tp_test::run(std::string(TP_EXAMPLE_PREDICT) + " /nonexistent.gguf");
-    EXPECT_EQ(bad.exit_code, 1);
-    EXPECT_NE(bad.err.find("/nonexistent.gguf"), std::string::npos) << bad.err;  // through the log callback
-}
-
 TEST(RunCli, BadFilesGiveOneLineErrorsNamingThem) {
     const Fixture& f = fixture();
     tp_test::write_file(f.dir + "/not-an-image.png", "this is not a PNG");
