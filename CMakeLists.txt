@@ -98,6 +98,8 @@ tp_add_layer(shield    PACKAGES nlohmann_json::nlohmann_json ccd)  # safety shie
 tp_add_layer(kernels   PACKAGES Threads::Threads)
 tp_add_layer(runtime   PACKAGES nlohmann_json::nlohmann_json Eigen3::Eigen SUNDIALS::arkode
                                 SUNDIALS::cvode SUNDIALS::nvecserial SUNDIALS::sunnonlinsolfixedpoint ccd)
+# tp_version() (runtime/capi.cpp) reports the project's version, the one the CMake package and thinkproprio.pc carry.
+set_property(SOURCE runtime/capi.cpp APPEND PROPERTY COMPILE_DEFINITIONS TP_VERSION="${PROJECT_VERSION}")
 tp_add_layer(converter PACKAGES nlohmann_json::nlohmann_json)
 tp_add_layer(analysis  PACKAGES ${OpenCV_LIBS})  # image files, episode folders, overlays (used by the tools)
 target_include_directories(tp_analysis PUBLIC ${OpenCV_INCLUDE_DIRS})
@@ -143,3 +145,10 @@ foreach(test_src ${TP_TESTS})
   gtest_discover_tests(${test_name} DISCOVERY_MODE PRE_TEST DISCOVERY_TIMEOUT 60
     PROPERTIES TIMEOUT 900)
 endforeach()
+
+# The Python module (python/thinkproprio) over the shared library, against the C example and the CLI. Debian's
+# /usr/bin/python3 with python3-numpy (scripts/install-deps.sh); the test binaries above build what it runs.
+find_program(TP_PYTHON3 python3 PATHS /usr/bin NO_DEFAULT_PATH)
+add_test(NAME python_module COMMAND ${TP_PYTHON3} ${CMAKE_SOURCE_DIR}/tests/python/test_thinkproprio.py)
+set_tests_properties(python_module PROPERTIES TIMEOUT 900 ENVIRONMENT
+  "THINKPROPRIO_LIBRARY=$<TARGET_FILE:thinkproprio_shared>;TP_CLI=$<TARGET_FILE:thinkproprio>;TP_EXAMPLE_PREDICT=$<TARGET_FILE:tp_example_predict>;TP_SOURCE_DIR=${CMAKE_SOURCE_DIR};TP_TMP=${CMAKE_BINARY_DIR}/test-tmp")

@@ -10,8 +10,20 @@
 
 namespace tp {
 
+// What kind of failure, where a caller must tell them apart (the C API's status codes for a model file). Most
+// errors are Generic; the file readers mark the others where they detect them.
+enum class ErrorKind {
+    Generic,
+    NotFound,     // the file does not exist or cannot be opened
+    WrongFormat,  // not the expected format (not a GGUF file; a GGUF file of another architecture)
+    Unsupported,  // the expected format, in a version or type this build does not read
+    Corrupt,      // the expected format with a broken structure (truncated, offsets or sizes out of range)
+};
+
 struct Error : std::runtime_error {
-    explicit Error(const std::string& what) : std::runtime_error(what) {}
+    explicit Error(const std::string& what, ErrorKind kind = ErrorKind::Generic)
+        : std::runtime_error(what), kind(kind) {}
+    ErrorKind kind;
 };
 
 namespace detail {
@@ -26,6 +38,14 @@ template <typename... Args>
     std::ostringstream os;
     detail::append(os, args...);
     throw Error(os.str());
+}
+
+// fail_as(ErrorKind::NotFound, ...): the same with a kind.
+template <typename... Args>
+[[noreturn]] void fail_as(ErrorKind kind, const Args&... args) {
+    std::ostringstream os;
+    detail::append(os, args...);
+    throw Error(os.str(), kind);
 }
 
 // "[3,224,224]": a tensor shape as error messages print it.

@@ -108,6 +108,10 @@ install(TARGETS thinkproprio_shared EXPORT thinkproprioTargets
   LIBRARY DESTINATION ${CMAKE_INSTALL_LIBDIR} NAMELINK_COMPONENT Development)
 install(TARGETS thinkproprio_static ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR})
 install(TARGETS thinkproprio RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
+# The Python module: PREFIX/lib/python3/dist-packages/thinkproprio (Debian's layout; PYTHONPATH for another prefix),
+# which finds the library at PREFIX/lib (python/thinkproprio/__init__.py).
+install(DIRECTORY ${CMAKE_SOURCE_DIR}/python/thinkproprio DESTINATION lib/python3/dist-packages
+  FILES_MATCHING PATTERN "*.py" PATTERN "__pycache__" EXCLUDE)
 
 set(TP_CMAKE_DIR ${CMAKE_INSTALL_LIBDIR}/cmake/thinkproprio)
 install(EXPORT thinkproprioTargets NAMESPACE thinkproprio:: DESTINATION ${TP_CMAKE_DIR})

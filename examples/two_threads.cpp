@@ -20,8 +20,8 @@ struct Observation {  // owns what a tp_observation points to
     tp_observation view() const {
         tp_observation obs;
         std::memset(&obs, 0, sizeof obs);
-        obs.static_view = {static_rgb.data(), 224, 224, 3};
-        obs.gripper_view = {gripper_rgb.data(), 224, 224, 3};
+        obs.static_view = {static_rgb.data(), 224, 224, 3, 0};
+        obs.gripper_view = {gripper_rgb.data(), 224, 224, 3, 0};
         obs.instruction = "push the red block to the left";
         obs.proprio = proprio.data();
         obs.n_proprio = static_cast<int>(proprio.size());

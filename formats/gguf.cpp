@@ -302,25 +302,26 @@ int64_t GGUFTensorInfo::n_elements() const {
 
 // ---- reader ----
 
-GGUFReader::GGUFReader(const std::string& path) : file_(path) {
+// Whatever the parse finds wrong and does not mark otherwise is a broken structure (ErrorKind::Corrupt).
+GGUFReader::GGUFReader(const std::string& path) try : file_(path) {
     const std::string& p = file_.path();
     const size_t size = file_.size();
     Cursor c(p, file_.data(), size);
 
-    if (size < 4) fail(p, ": not a GGUF file (", size, " bytes, too short for the magic)");
+    if (size < 4) fail_as(ErrorKind::WrongFormat, p, ": not a GGUF file (", size, " bytes, too short for the magic)");
     const uint32_t magic = c.get<uint32_t>("header");
     if (magic != kMagic) {
         const uint8_t* m = file_.data();
         char shown[5] = {};
         for (int k = 0; k < 4; k++) shown[k] = (m[k] >= 0x20 && m[k] < 0x7F) ? static_cast<char>(m[k]) : '?';
-        fail(p, ": not a GGUF file (starts with \"", shown, "\", expected magic \"GGUF\")");
+        fail_as(ErrorKind::WrongFormat, p, ": not a GGUF file (starts with \"", shown, "\", expected magic \"GGUF\")");
     }
     version_ = c.get<uint32_t>("header");
     if (version_ != kVersion) {
         if ((version_ & 0xFFFFu) == 0 && version_ != 0)
-            fail(p, ": GGUF version ", __builtin_bswap32(version_),
+            fail_as(ErrorKind::Unsupported, p, ": GGUF version ", __builtin_bswap32(version_),
                  " in big-endian byte order is not supported (only little-endian GGUF version 3)");
-        fail(p, ": unsupported GGUF version ", version_, " (only version 3 is supported)");
+        fail_as(ErrorKind::Unsupported, p, ": unsupported GGUF version ", version_, " (only version 3 is supported)");
     }
     const uint64_t n_tensors = c.get<uint64_t>("header");
     const uint64_t n_kv = c.get<uint64_t>("header");
@@ -374,7 +375,7 @@ GGUFReader::GGUFReader(const std::string& path) : file_(path) {
         }
         const uint32_t type = c.get<uint32_t>(what);
         const GGMLTypeInfo* ti = ggml_type_info(type);
-        if (!ti) fail(p, ": ", what, ": unknown or unsupported ggml tensor type ", type);
+        if (!ti) fail_as(ErrorKind::Unsupported, p, ": ", what, ": unknown or unsupported ggml tensor type ", type);
         info.type = static_cast<GGMLType>(type);
         if (info.dims[0] % ti->block_size != 0)
             fail(p, ": ", what, ": ne0 = ", info.dims[0], " is not a multiple of the ", ti->name, " block size ",
@@ -401,6 +402,9 @@ GGUFReader::GGUFReader(const std::string& path) : file_(path) {
                  data_offset_, ") beyond end of file (size ", size, ")");
         t.data = file_.data() + data_offset_ + t.offset;
     }
+} catch (const Error& e) {
+    if (e.kind != ErrorKind::Generic) throw;
+    throw Error(e.what(), ErrorKind::Corrupt);
 }
 
 const GGUFValue* GGUFReader::find(const std::string& key) const {

@@ -5,6 +5,12 @@
  * context's (or, for loading, the thread's) last-error text says what was wrong, naming the file, tensor, key or
  * argument.
  *
+ * Threads: a tp_model (and a tp_scene) may be used by any number of threads at once; a tp_context by one thread at
+ * a time (calls on different contexts may run concurrently, also on one model). The thread's last error (context
+ * NULL) is per thread. The log callback is global: it may be called from any thread that calls into the library,
+ * one call at a time. tests/capi_test.cpp checks this contract (two contexts on one model from two threads give the
+ * one-at-a-time results bitwise; errors stay in their own thread).
+ *
  *   tp_model* model; tp_context* ctx;
  *   if (tp_model_load("model.gguf", tp_model_default_params(), &model) != TP_OK) puts(tp_last_error(NULL));
  *   tp_context_params cp = tp_context_default_params(); cp.n_threads = 2;
@@ -30,13 +36,26 @@ extern "C" {
 typedef enum {
     TP_OK = 0,
     TP_ERR_INVALID_ARGUMENT = 1, /* a null pointer, a wrong buffer length, a bad parameter */
-    TP_ERR_MODEL = 2,            /* the model file is missing, corrupt or inconsistent */
-    TP_ERR_INPUT = 3,            /* a bad observation (image size / channels, proprio length, NaN or Inf), scene
-                                    file or action chunk */
-    TP_ERR_INTERNAL = 4          /* anything else (out of memory, ...) */
+    TP_ERR_MODEL = 2,            /* a thinkproprio GGUF whose contents are inconsistent: a missing tensor or key, a
+                                    wrong shape, a bad configuration value */
+    TP_ERR_INPUT = 3,            /* a bad observation (image size / channels / stride, proprio length, NaN or Inf),
+                                    scene file or action chunk */
+    TP_ERR_INTERNAL = 4,         /* anything else (out of memory, ...) */
+    TP_ERR_ABORTED = 5,          /* the context's abort callback returned nonzero; the context stays usable */
+    TP_ERR_FILE_NOT_FOUND = 6,   /* the model file does not exist or cannot be opened (the message has the OS's
+                                    reason) */
+    TP_ERR_NOT_A_MODEL = 7,      /* not a GGUF file, or a GGUF file of another architecture */
+    TP_ERR_UNSUPPORTED = 8,      /* a GGUF version or tensor type this build does not read */
+    TP_ERR_CORRUPT = 9           /* a GGUF file with a broken structure: truncated, offsets or sizes out of range */
 } tp_status;
 
 const char* tp_status_string(tp_status status);
+
+/* The library's version, "MAJOR.MINOR.PATCH" (the CMake package's version). */
+const char* tp_version(void);
+/* One line: the kernel ISA in use, the CPU's flags and the hardware thread count, e.g.
+ * "isa=avx512 cpu=sse4.2 avx avx2 fma f16c avx512f ... hardware_threads=2". Valid until the thread's next call. */
+const char* tp_system_info(void);
 
 /* Log messages. Every message today is an error (level 2): one per failing call, the text tp_last_error() then
  * returns; levels 0 (info) and 1 (warning) are reserved and not emitted yet, so a callback should accept any level.
@@ -60,11 +79,29 @@ int tp_model_action_window(const tp_model* model);
 int tp_model_action_dim(const tp_model* model);
 int tp_model_proprio_dim(const tp_model* model); /* 0 for a plain FLOWER model */
 int tp_model_image_size(const tp_model* model);
+int tp_model_vocab_size(const tp_model* model);      /* the tokenizer's vocabulary */
+/* The most kept visual-token indices a predict can report: the visual tokens of both views at the model's image
+ * size (a context with another image_size: 2 * (1 + grid^2) for its grid). */
+int tp_model_max_kept_tokens(const tp_model* model);
+
+/* Metadata (the GGUF's key / value pairs), in the snprintf convention: writes at most size bytes including the
+ * terminating NUL (nothing when size is 0, buf may then be NULL) and returns the full length without the NUL, or -1
+ * when the key (index) does not exist. Values as text: strings as they are, integers and floats in decimal (floats
+ * with enough digits to read back exactly), bools as true / false, arrays as JSON. */
+int tp_model_meta_count(const tp_model* model);
+int tp_model_meta_key(const tp_model* model, int index, char* buf, size_t size);
+int tp_model_meta_string(const tp_model* model, const char* key, char* buf, size_t size);
+
+/* Asked between the stages of a predict and before every velocity evaluation of the sampler; nonzero stops the
+ * predict with TP_ERR_ABORTED. Called on the thread that called tp_predict. */
+typedef int (*tp_abort_callback)(void* user_data);
 
 typedef struct {
     int n_threads;  /* >= 1; default 1 */
     int image_size; /* 0: the model's; else images are resized to this size */
     int n_steps;    /* 0: the model's num_sampling_steps (Euler) */
+    tp_abort_callback abort_callback; /* NULL: never abort */
+    void* abort_callback_data;
 } tp_context_params;
 tp_context_params tp_context_default_params(void);
 
@@ -72,8 +109,10 @@ tp_status tp_context_new(const tp_model* model, tp_context_params params, tp_con
 void tp_context_free(tp_context* context);
 
 typedef struct {
-    const uint8_t* rgb; /* height x width x channels, row-major; channels must be 3 (RGB) */
+    const uint8_t* rgb; /* height rows of width x channels bytes; channels must be 3 (RGB) */
     int width, height, channels;
+    size_t stride; /* bytes from one row to the next; 0: tightly packed (width * channels). Smaller than width *
+                      channels: TP_ERR_INPUT. Lets a sub-image or a padded camera buffer be passed as it is. */
 } tp_image;
 
 typedef struct {
@@ -94,6 +133,32 @@ tp_status tp_predict_batch(tp_context* context, const tp_observation* observatio
 /* After a successful predict: the kept visual-token indices of the last observation (static view first).
  * Writes up to capacity indices and returns the total count in *n_kept. */
 tp_status tp_last_kept_tokens(const tp_context* context, int* indices, int capacity, int* n_kept);
+
+/* Result queries after a successful predict or predict_batch. observation: 0 .. n-1, the index in that call (0 for
+ * tp_predict); another index, or no successful predict yet: TP_ERR_INVALID_ARGUMENT. */
+typedef struct {
+    int n_visual_tokens;         /* both views */
+    int n_encoder_tokens;        /* the encoder's sequence length */
+    int n_kept;                  /* kept visual tokens (the union of the two branches) */
+    int n_kept_instruction_only, n_kept_proprio_only, n_kept_both;
+    int selector_fallback_rows;  /* selector votes recomputed in double (not certified in f32) */
+    int nfe;                     /* velocity evaluations of the sampler (one flow-transformer pass each) */
+    double ms_preprocess, ms_vision, ms_selector, ms_encoder, ms_action, ms_total; /* stage wall times */
+} tp_result;
+tp_status tp_last_result(const tp_context* context, int observation, tp_result* result);
+
+typedef enum {
+    TP_INDICES_KEPT = 0,             /* kept visual tokens, the union (as tp_last_kept_tokens) */
+    TP_INDICES_KEPT_INSTRUCTION = 1, /* ... chosen by the instruction branch (empty for a FLOWER-mode model) */
+    TP_INDICES_KEPT_PROPRIO = 2,     /* ... chosen by the proprio branch (empty for a FLOWER-mode model) */
+    TP_INDICES_PROMPT_TOKENS = 3,    /* the prompt's token ids */
+    TP_INDICES_PROPRIO_TOKENS = 4    /* the proprio token ids (empty for a FLOWER-mode model) */
+} tp_index_list;
+/* Writes up to capacity values (indices may be NULL when capacity is 0) and the total count in *n. */
+tp_status tp_last_indices(const tp_context* context, int observation, tp_index_list which, int* indices,
+                          int capacity, int* n);
+/* The chunk before the clamp to [-1, 1]; n_actions must be act_window * action_dim. */
+tp_status tp_last_actions_preclamp(const tp_context* context, int observation, float* actions, size_t n_actions);
 
 /* The last error of the context, or (context NULL) of the calling thread's last call that takes no context
  * (tp_model_load, tp_context_new, the tp_scene_* and tp_check_chunk functions). */

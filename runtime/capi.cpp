@@ -6,12 +6,21 @@
 #include <mutex>
 #include <new>
 #include <string>
+#include <thread>
+
+#include <nlohmann/json.hpp>
 
 #include "base/error.h"
+#include "kernels/kernels.h"
 #include "runtime/capi_internal.h"
+#include "runtime/davit.h"
 #include "runtime/model.h"
 #include "runtime/policy.h"
 #include "thinkproprio.h"
+
+#ifndef TP_VERSION
+#error "TP_VERSION (the project version) must be defined by the build"
+#endif
 
 struct tp_model {
     std::unique_ptr<tp::Model> model;
@@ -21,7 +30,8 @@ struct tp_context {
     const tp_model* model = nullptr;
     tp_context_params params{};
     std::unique_ptr<tp::PolicyState> state;
-    tp::PolicyResult last;
+    std::vector<tp::PolicyResult> results;  // of the last successful predict (one per observation)
+    int n_results = 0;
     std::string error;
 };
 
@@ -55,37 +65,100 @@ using tp_capi::set_error;
 namespace {
 
 // Converts one C observation, rejecting what the runtime would otherwise misread.
-tp_status to_observation(const tp_context* ctx, const tp_observation* in, tp::Observation& out, std::string* err) {
-    const tp::ModelConfig& c = ctx->model->model->config();
+tp_status to_observation(const tp_observation* in, const std::string& where, tp::Observation& out, std::string* err) {
     const tp_image* views[2] = {&in->static_view, &in->gripper_view};
     const char* names[2] = {"static_view", "gripper_view"};
     for (int v = 0; v < 2; ++v) {
-        if (!views[v]->rgb) return set_error(err, TP_ERR_INPUT, std::string(names[v]) + ": rgb is NULL");
+        if (!views[v]->rgb) return set_error(err, TP_ERR_INPUT, where + names[v] + ": rgb is NULL");
         if (views[v]->channels != 3)
-            return set_error(err, TP_ERR_INPUT, std::string(names[v]) + ": " + std::to_string(views[v]->channels) +
+            return set_error(err, TP_ERR_INPUT, where + names[v] + ": " + std::to_string(views[v]->channels) +
                                                      " channels; only 3-channel RGB is accepted (convert first)");
         if (views[v]->width <= 0 || views[v]->height <= 0)
-            return set_error(err, TP_ERR_INPUT, std::string(names[v]) + ": width and height must be positive");
+            return set_error(err, TP_ERR_INPUT, where + names[v] + ": width and height must be positive");
+        const size_t packed = static_cast<size_t>(views[v]->width) * 3;
+        if (views[v]->stride != 0 && views[v]->stride < packed)
+            return set_error(err, TP_ERR_INPUT, where + names[v] + ": stride " + std::to_string(views[v]->stride) +
+                                                     " bytes is less than width x channels = " + std::to_string(packed));
     }
     out.static_rgb = in->static_view.rgb;
     out.static_width = in->static_view.width;
     out.static_height = in->static_view.height;
+    out.static_stride = in->static_view.stride;
     out.gripper_rgb = in->gripper_view.rgb;
     out.gripper_width = in->gripper_view.width;
     out.gripper_height = in->gripper_view.height;
+    out.gripper_stride = in->gripper_view.stride;
     out.instruction = in->instruction ? in->instruction : "";
     if (in->n_proprio < 0 || (in->n_proprio > 0 && !in->proprio))
-        return set_error(err, TP_ERR_INVALID_ARGUMENT, "proprio: NULL pointer or negative count");
+        return set_error(err, TP_ERR_INVALID_ARGUMENT, where + "proprio: NULL pointer or negative count");
     out.proprio.assign(in->proprio, in->proprio + in->n_proprio);
     out.noise = in->noise;
     out.seed = in->seed;
-    (void)c;
     return TP_OK;
+}
+
+tp_status model_status(tp::ErrorKind kind) {
+    switch (kind) {
+        case tp::ErrorKind::NotFound: return TP_ERR_FILE_NOT_FOUND;
+        case tp::ErrorKind::WrongFormat: return TP_ERR_NOT_A_MODEL;
+        case tp::ErrorKind::Unsupported: return TP_ERR_UNSUPPORTED;
+        case tp::ErrorKind::Corrupt: return TP_ERR_CORRUPT;
+        case tp::ErrorKind::Generic: break;
+    }
+    return TP_ERR_MODEL;
+}
+
+// A metadata value as text (tp_model_meta_string's contract).
+std::string meta_json(const tp::GGUFValue& v);
+std::string meta_text(const tp::GGUFValue& v) {
+    using T = tp::GGUFType;
+    char buf[64];
+    switch (v.type) {
+        case T::UINT8: case T::UINT16: case T::UINT32: case T::UINT64: return std::to_string(v.u);
+        case T::INT8: case T::INT16: case T::INT32: case T::INT64: return std::to_string(v.i);
+        case T::FLOAT32: std::snprintf(buf, sizeof buf, "%.9g", v.f); return buf;
+        case T::FLOAT64: std::snprintf(buf, sizeof buf, "%.17g", v.f); return buf;
+        case T::BOOL: return v.u ? "true" : "false";
+        case T::STRING: return v.s;
+        case T::ARRAY: return meta_json(v);
+    }
+    return std::string();
+}
+std::string meta_json(const tp::GGUFValue& v) {
+    using T = tp::GGUFType;
+    if (v.type == T::STRING) return nlohmann::json(v.s).dump(-1, ' ', false, nlohmann::json::error_handler_t::replace);
+    if (v.type != T::ARRAY) return meta_text(v);
+    std::string out = "[";
+    for (size_t k = 0; k < v.array.size(); ++k) out += (k ? "," : "") + meta_json(v.array[k]);
+    return out + "]";
+}
+
+int snprintf_string(const std::string& s, char* buf, size_t size) {
+    if (buf && size > 0) {
+        const size_t n = s.size() < size - 1 ? s.size() : size - 1;
+        std::memcpy(buf, s.data(), n);
+        buf[n] = '\0';
+    }
+    return static_cast<int>(s.size());
+}
+
+const tp::PolicyResult* result_of(const tp_context* ctx, int observation) {
+    if (!ctx || observation < 0 || observation >= ctx->n_results) return nullptr;
+    return &ctx->results[observation];
 }
 
 }  // namespace
 
 extern "C" {
+
+const char* tp_version(void) { return TP_VERSION; }
+
+const char* tp_system_info(void) {
+    thread_local std::string info;
+    info = std::string("isa=") + tp::isa_name(tp::active_isa()) + " cpu=" + tp::cpu_features().describe() +
+           " hardware_threads=" + std::to_string(std::thread::hardware_concurrency());
+    return info.c_str();
+}
 
 const char* tp_status_string(tp_status s) {
     switch (s) {
@@ -94,6 +167,11 @@ const char* tp_status_string(tp_status s) {
         case TP_ERR_MODEL: return "model error";
         case TP_ERR_INPUT: return "invalid input";
         case TP_ERR_INTERNAL: return "internal error";
+        case TP_ERR_ABORTED: return "aborted";
+        case TP_ERR_FILE_NOT_FOUND: return "file not found";
+        case TP_ERR_NOT_A_MODEL: return "not a thinkproprio model";
+        case TP_ERR_UNSUPPORTED: return "unsupported version or type";
+        case TP_ERR_CORRUPT: return "corrupt file";
     }
     return "unknown status";
 }
@@ -116,7 +194,7 @@ tp_status tp_model_load(const char* path, tp_model_params, tp_model** out) {
         *out = m.release();
         return TP_OK;
     } catch (const tp::Error& e) {
-        return set_error(nullptr, TP_ERR_MODEL, e.what());
+        return set_error(nullptr, model_status(e.kind), e.what());
     } catch (const std::exception& e) {
         return set_error(nullptr, TP_ERR_INTERNAL, e.what());
     }
@@ -130,8 +208,25 @@ int tp_model_proprio_dim(const tp_model* m) {
     return m ? (m->model->has_selector() ? m->model->config().d_q : 0) : 0;
 }
 int tp_model_image_size(const tp_model* m) { return m ? m->model->config().image_size : 0; }
+int tp_model_vocab_size(const tp_model* m) { return m ? static_cast<int>(m->model->tokenizer().vocab_size()) : 0; }
+int tp_model_max_kept_tokens(const tp_model* m) {
+    if (!m) return 0;
+    const int grid = tp::davit_grid_size(m->model->config(), m->model->config().image_size);
+    return 2 * (1 + grid * grid);
+}
 
-tp_context_params tp_context_default_params(void) { return tp_context_params{1, 0, 0}; }
+int tp_model_meta_count(const tp_model* m) { return m ? static_cast<int>(m->model->gguf().metadata().size()) : 0; }
+int tp_model_meta_key(const tp_model* m, int index, char* buf, size_t size) {
+    if (!m || index < 0 || index >= tp_model_meta_count(m)) return -1;
+    return snprintf_string(m->model->gguf().metadata()[index].first, buf, size);
+}
+int tp_model_meta_string(const tp_model* m, const char* key, char* buf, size_t size) {
+    if (!m || !key) return -1;
+    const tp::GGUFValue* v = m->model->gguf().find(key);
+    return v ? snprintf_string(meta_text(*v), buf, size) : -1;
+}
+
+tp_context_params tp_context_default_params(void) { return tp_context_params{1, 0, 0, nullptr, nullptr}; }
 
 tp_status tp_context_new(const tp_model* m, tp_context_params p, tp_context** out) {
     if (!out) return set_error(nullptr, TP_ERR_INVALID_ARGUMENT, "tp_context_new: out_context is NULL");
@@ -167,19 +262,30 @@ tp_status tp_predict_batch(tp_context* ctx, const tp_observation* obs, int n, fl
     tp::PolicyOptions opt;
     opt.image_size = ctx->params.image_size;
     opt.n_steps = ctx->params.n_steps;
+    if (ctx->params.abort_callback) {
+        const tp_abort_callback cb = ctx->params.abort_callback;
+        void* data = ctx->params.abort_callback_data;
+        opt.should_abort = [cb, data] { return cb(data) != 0; };
+    }
+    ctx->n_results = 0;  // a failed call leaves no results to query
+    if (ctx->results.size() < static_cast<size_t>(n)) ctx->results.resize(n);
     for (int i = 0; i < n; ++i) {
+        const std::string where = n > 1 ? "observation " + std::to_string(i) + ": " : std::string();
         tp::Observation o;
-        tp_status s = to_observation(ctx, &obs[i], o, &ctx->error);
+        tp_status s = to_observation(&obs[i], where, o, &ctx->error);
         if (s != TP_OK) return s;
         try {
-            tp::policy_predict(m, *ctx->state, o, opt, ctx->last);
+            tp::policy_predict(m, *ctx->state, o, opt, ctx->results[i]);
+        } catch (const tp::Aborted& e) {
+            return set_error(&ctx->error, TP_ERR_ABORTED, where + e.what());
         } catch (const tp::Error& e) {
-            return set_error(&ctx->error, TP_ERR_INPUT, (n > 1 ? "observation " + std::to_string(i) + ": " : std::string()) + e.what());
+            return set_error(&ctx->error, TP_ERR_INPUT, where + e.what());
         } catch (const std::exception& e) {
             return set_error(&ctx->error, TP_ERR_INTERNAL, e.what());
         }
-        std::memcpy(actions + per * i, ctx->last.actions.data(), sizeof(float) * per);
+        std::memcpy(actions + per * i, ctx->results[i].actions.data(), sizeof(float) * per);
     }
+    ctx->n_results = n;
     ctx->error.clear();
     return TP_OK;
 }
@@ -189,10 +295,54 @@ tp_status tp_predict(tp_context* ctx, const tp_observation* obs, float* actions,
 }
 
 tp_status tp_last_kept_tokens(const tp_context* ctx, int* idx, int capacity, int* n_kept) {
-    if (!ctx || !n_kept || (capacity > 0 && !idx)) return TP_ERR_INVALID_ARGUMENT;
-    const auto& k = ctx->last.kept;
-    *n_kept = static_cast<int>(k.size());
-    for (int i = 0; i < capacity && i < static_cast<int>(k.size()); ++i) idx[i] = k[i];
+    if (!ctx) return TP_ERR_INVALID_ARGUMENT;
+    return tp_last_indices(ctx, ctx->n_results - 1, TP_INDICES_KEPT, idx, capacity, n_kept);
+}
+
+tp_status tp_last_result(const tp_context* ctx, int observation, tp_result* out) {
+    const tp::PolicyResult* r = result_of(ctx, observation);
+    if (!r || !out) return TP_ERR_INVALID_ARGUMENT;
+    out->n_visual_tokens = r->n_visual_tokens;
+    out->n_encoder_tokens = r->n_encoder_tokens;
+    out->n_kept = static_cast<int>(r->kept.size());
+    out->n_kept_instruction_only = r->lang_only;
+    out->n_kept_proprio_only = r->prop_only;
+    out->n_kept_both = r->both;
+    out->selector_fallback_rows = r->selector_fallback_rows;
+    out->nfe = r->nfe;
+    out->ms_preprocess = r->timings.preprocess;
+    out->ms_vision = r->timings.vision;
+    out->ms_selector = r->timings.selector;
+    out->ms_encoder = r->timings.encoder;
+    out->ms_action = r->timings.action;
+    out->ms_total = r->timings.total;
+    return TP_OK;
+}
+
+tp_status tp_last_indices(const tp_context* ctx, int observation, tp_index_list which, int* idx, int capacity,
+                          int* n) {
+    const tp::PolicyResult* r = result_of(ctx, observation);
+    if (!r || !n || capacity < 0 || (capacity > 0 && !idx)) return TP_ERR_INVALID_ARGUMENT;
+    const std::vector<int>* ints = nullptr;
+    const std::vector<int32_t>* ids = nullptr;
+    switch (which) {
+        case TP_INDICES_KEPT: ints = &r->kept; break;
+        case TP_INDICES_KEPT_INSTRUCTION: ints = &r->kept_lang; break;
+        case TP_INDICES_KEPT_PROPRIO: ints = &r->kept_prop; break;
+        case TP_INDICES_PROMPT_TOKENS: ids = &r->token_ids; break;
+        case TP_INDICES_PROPRIO_TOKENS: ids = &r->proprio_ids; break;
+        default: return TP_ERR_INVALID_ARGUMENT;
+    }
+    const int total = static_cast<int>(ints ? ints->size() : ids->size());
+    *n = total;
+    for (int i = 0; i < capacity && i < total; ++i) idx[i] = ints ? (*ints)[i] : static_cast<int>((*ids)[i]);
+    return TP_OK;
+}
+
+tp_status tp_last_actions_preclamp(const tp_context* ctx, int observation, float* actions, size_t n_actions) {
+    const tp::PolicyResult* r = result_of(ctx, observation);
+    if (!r || !actions || n_actions != r->actions_preclamp.size()) return TP_ERR_INVALID_ARGUMENT;
+    std::memcpy(actions, r->actions_preclamp.data(), sizeof(float) * n_actions);
     return TP_OK;
 }
 

@@ -200,6 +200,15 @@ void mlp_residual(float* x, int64_t n_tok, int C, const DavitSubBlock& b, DavitS
 
 }  // namespace
 
+int davit_grid_size(const ModelConfig& c, int size) {
+    int h = size;
+    for (int st = 0; st < c.n_stages(); ++st) {
+        h = (h + 2 * c.patch_padding[st] - c.patch_size[st]) / c.patch_stride[st] + 1;  // as davit_forward's Ho
+        if (h <= 0) return 0;
+    }
+    return h;
+}
+
 void davit_forward(const Model& m, const float* pixels, int B, int H, int W, DavitScratch& s, ThreadPool* pool,
                    std::vector<float>& out, int& out_h, int& out_w) {
     const ModelConfig& c = m.config();

@@ -28,6 +28,10 @@ struct DavitScratch {
 void davit_forward(const Model& m, const float* pixels, int B, int H, int W, DavitScratch& s, ThreadPool* pool,
                    std::vector<float>& out, int& out_h, int& out_w);
 
+// The side of the square token grid davit_forward gives for a size x size image (0 when it is too small); the
+// visual tokens per view are 1 + grid^2 (image_tokens adds the pooled token).
+int davit_grid_size(const ModelConfig& c, int size);
+
 // y[B * Ho * Wo, Cout] = conv2d(x) of B inputs, each HWC (tokens) or CHW, through im2col and one matrix product.
 void patch_embed(const float* x, int B, bool x_is_chw, int H, int W, int Cin, const Tensor& weight,
                  const Tensor& bias, int k, int stride, int pad, std::vector<float>& col, float* y, ThreadPool* pool);

@@ -53,7 +53,9 @@ uint8_t round_to_u8(float v) {
 
 }  // namespace
 
-std::vector<float> resize_antialias_f32(const uint8_t* rgb, int width, int height, int out_width, int out_height) {
+std::vector<float> resize_antialias_f32(const uint8_t* rgb, int width, int height, int out_width, int out_height,
+                                        size_t stride) {
+    if (stride == 0) stride = static_cast<size_t>(width) * 3;
     std::vector<float> out(static_cast<size_t>(out_width) * out_height * 3);
     const AxisTaps tx = compute_taps(width, out_width), ty = compute_taps(height, out_height);
     // width pass (float), then height pass, then round: the order torch's separable kernel uses
@@ -64,7 +66,7 @@ std::vector<float> resize_antialias_f32(const uint8_t* rgb, int width, int heigh
                 float acc = 0.0f;
                 const float* w = &tx.weights[static_cast<size_t>(x) * tx.max_taps];
                 for (int j = 0; j < tx.count[x]; ++j)
-                    acc += w[j] * rgb[(static_cast<size_t>(y) * width + tx.start[x] + j) * 3 + ch];
+                    acc += w[j] * rgb[static_cast<size_t>(y) * stride + static_cast<size_t>(tx.start[x] + j) * 3 + ch];
                 tmp[(static_cast<size_t>(y) * out_width + x) * 3 + ch] = acc;
             }
     for (int y = 0; y < out_height; ++y)
@@ -79,8 +81,8 @@ std::vector<float> resize_antialias_f32(const uint8_t* rgb, int width, int heigh
     return out;
 }
 
-RgbImage resize_antialias(const uint8_t* rgb, int width, int height, int out_width, int out_height) {
-    std::vector<float> f = resize_antialias_f32(rgb, width, height, out_width, out_height);
+RgbImage resize_antialias(const uint8_t* rgb, int width, int height, int out_width, int out_height, size_t stride) {
+    std::vector<float> f = resize_antialias_f32(rgb, width, height, out_width, out_height, stride);
     RgbImage out;
     out.width = out_width;
     out.height = out_height;
@@ -90,23 +92,30 @@ RgbImage resize_antialias(const uint8_t* rgb, int width, int height, int out_wid
 }
 
 void prepare_image(const uint8_t* rgb, int width, int height, int size, const std::string& what,
-                   std::vector<float>& chw) {
+                   std::vector<float>& chw, size_t stride) {
     if (!rgb || width <= 0 || height <= 0) fail(what, ": empty image");
+    const size_t packed = static_cast<size_t>(width) * 3;
+    if (stride == 0) stride = packed;
+    if (stride < packed)
+        fail(what, ": row stride ", stride, " bytes is less than width x channels = ", packed, " bytes");
     if (width != height)
         fail(what, ": image is ", width, "x", height, " px; the model needs a square image (Florence-2 asserts a "
              "square token grid), crop or pad it to square first");
     RgbImage resized;
     const uint8_t* src = rgb;
     if (width != size) {
-        resized = resize_antialias(rgb, width, height, size, size);
+        resized = resize_antialias(rgb, width, height, size, size, stride);
         src = resized.rgb.data();
+        stride = static_cast<size_t>(size) * 3;
     }
     static const float mean[3] = {0.48145466f, 0.4578275f, 0.40821073f};
     static const float stdv[3] = {0.26862954f, 0.26130258f, 0.27577711f};
     chw.resize(static_cast<size_t>(3) * size * size);
     for (int ch = 0; ch < 3; ++ch)
-        for (int i = 0; i < size * size; ++i)
-            chw[static_cast<size_t>(ch) * size * size + i] = (src[static_cast<size_t>(i) * 3 + ch] / 255.0f - mean[ch]) / stdv[ch];
+        for (int y = 0; y < size; ++y)
+            for (int x = 0; x < size; ++x)
+                chw[(static_cast<size_t>(ch) * size + y) * size + x] =
+                    (src[static_cast<size_t>(y) * stride + static_cast<size_t>(x) * 3 + ch] / 255.0f - mean[ch]) / stdv[ch];
 }
 
 }  // namespace tp

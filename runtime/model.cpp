@@ -37,8 +37,8 @@ public:
                      shape_string(want.shape), " (", shape_mismatch(want, t.shape), ")");
             if (!role_allows_type(want.rule->role, t.type)) {
                 if (want.rule->role == TensorRole::Matrix || want.rule->role == TensorRole::Embed)
-                    fail(r.path(), ": tensor '", want.name, "' has unsupported type ", ggml_type_name(t.type));
-                fail(r.path(), ": tensor '", want.name, "' must be f32, file has ", ggml_type_name(t.type));
+                    fail_as(ErrorKind::Unsupported, r.path(), ": tensor '", want.name, "' has unsupported type ", ggml_type_name(t.type));
+                fail_as(ErrorKind::Unsupported, r.path(), ": tensor '", want.name, "' must be f32, file has ", ggml_type_name(t.type));
             }
             tensors_[want.name] = std::move(t);
         }
@@ -75,7 +75,7 @@ std::unique_ptr<Model> Model::load(const std::string& path) {
     const GGUFReader& r = *m->gguf_;
     const GGUFValue* arch = r.find("general.architecture");
     if (!arch || arch->type != GGUFType::STRING || arch->s != "thinkproprio")
-        fail(path, ": general.architecture is not 'thinkproprio' (not a model converted by thinkproprio convert)");
+        fail_as(ErrorKind::WrongFormat, path, ": general.architecture is not 'thinkproprio' (not a model converted by thinkproprio convert)");
     m->cfg_ = ModelConfig::from_gguf(r);
     const ModelConfig& c = m->cfg_;
     m->tokenizer_ = std::make_unique<Tokenizer>(TokenizerData::from_gguf(r));

@@ -48,6 +48,10 @@ void policy_predict(const Model& m, PolicyState& st, const Observation& obs, con
     const int size = opt.image_size > 0 ? opt.image_size : c.image_size;
     const int D = c.text_d, n_act = c.act_window * c.action_dim;
     const bool keep = opt.keep_intermediates;
+    auto check_abort = [&] {
+        if (opt.should_abort && opt.should_abort()) throw Aborted();
+    };
+    out.nfe = 0;
 
     // ---- 1. inputs: proprio ids, prompt ids, images
     if (!m.has_selector() && !obs.proprio.empty() && static_cast<int>(obs.proprio.size()) != c.d_q)
@@ -59,6 +63,7 @@ void policy_predict(const Model& m, PolicyState& st, const Observation& obs, con
 
     const int views = 2;
     const uint8_t* rgb[views] = {obs.static_rgb, obs.gripper_rgb};
+    const size_t strides[views] = {obs.static_stride, obs.gripper_stride};
     const int widths[views] = {obs.static_width, obs.gripper_width};
     const int heights[views] = {obs.static_height, obs.gripper_height};
     const char* names[views] = {"static image", "gripper image"};
@@ -68,7 +73,7 @@ void policy_predict(const Model& m, PolicyState& st, const Observation& obs, con
     const size_t view_pixels = static_cast<size_t>(3) * size * size;
     st.pixels.resize(views * view_pixels);
     for (int v = 0; v < views; ++v) {
-        prepare_image(rgb[v], widths[v], heights[v], size, names[v], st.view_pixels);
+        prepare_image(rgb[v], widths[v], heights[v], size, names[v], st.view_pixels, strides[v]);
         std::copy(st.view_pixels.begin(), st.view_pixels.end(), st.pixels.begin() + v * view_pixels);
     }
     out.timings.preprocess = ms_since(t0);
@@ -87,6 +92,7 @@ void policy_predict(const Model& m, PolicyState& st, const Observation& obs, con
         image_tokens(m, &st.grid_tokens[v * grid_floats], gh, gw, st.pooled,
                      &st.visual[static_cast<size_t>(v) * tokens_per_view * D], pool);
     out.timings.vision = ms_since(t0);
+    check_abort();
     const int Nv = views * tokens_per_view;
     out.n_visual_tokens = Nv;
 
@@ -151,12 +157,14 @@ void policy_predict(const Model& m, PolicyState& st, const Observation& obs, con
     }
 
     // ---- 4. BART encoder
+    check_abort();
     t0 = Clock::now();
     encoder_forward(m, st.sequence.data(), N, st.encoder, pool);
     out.timings.encoder = ms_since(t0);
     if (keep) out.encoder_output = st.sequence;
 
     // ---- 5. action head: context once per chunk, then the sampler
+    check_abort();
     t0 = Clock::now();
     action_context(m, st.sequence.data(), N, st.action_ctx, pool);
     if (keep) out.context = st.action_ctx.context;
@@ -170,6 +178,8 @@ void policy_predict(const Model& m, PolicyState& st, const Observation& obs, con
     if (keep) out.noise = st.z;
     const int steps = opt.n_steps > 0 ? opt.n_steps : c.num_sampling_steps;
     VelocityFn velocity = [&](const float* z, float t, float* v) {
+        check_abort();
+        ++out.nfe;
         time_conditioning(m, t, st.time_cond, pool);
         flow_velocity(m, st.action_ctx, st.time_cond, z, v, st.action, pool);
     };

@@ -3,10 +3,12 @@
 // reused, so repeated steps allocate nothing new once sizes are known.
 #pragma once
 #include <cstdint>
+#include <functional>
 #include <memory>
 #include <string>
 #include <vector>
 
+#include "base/error.h"
 #include "kernels/kernels.h"
 #include "runtime/action_head.h"
 #include "runtime/davit.h"
@@ -22,6 +24,7 @@ struct Observation {
     int static_width = 0, static_height = 0;
     const uint8_t* gripper_rgb = nullptr;
     int gripper_width = 0, gripper_height = 0;
+    size_t static_stride = 0, gripper_stride = 0;  // bytes per row; 0: tightly packed (width * 3)
     std::string instruction;
     std::vector<double> proprio;          // d_q raw values (ignored in FLOWER mode)
     const float* noise = nullptr;         // act_window x action_dim initial z at t = 1; null: drawn from seed
@@ -35,6 +38,14 @@ struct PolicyOptions {
     int image_size = 0;      // 0: the model's image_size; else images are brought to this size (e.g. 112)
     int n_steps = 0;         // 0: the model's num_sampling_steps
     bool keep_intermediates = false;  // fill the debug fields of PolicyResult (for --dump and tests)
+    // Asked between stages and before every velocity evaluation; true stops the step by throwing Aborted (the
+    // state stays usable for the next step).
+    std::function<bool()> should_abort;
+};
+
+// What policy_predict throws when should_abort says so.
+struct Aborted : Error {
+    Aborted() : Error("aborted by the abort callback") {}
 };
 
 struct StageTimings {
@@ -48,6 +59,7 @@ struct PolicyResult {
     int selector_fallback_rows = 0;                // votes not certified in f32, recomputed in double (selector.h)
     std::vector<int32_t> token_ids, proprio_ids;
     int n_visual_tokens = 0, n_encoder_tokens = 0;
+    int nfe = 0;  // velocity evaluations of the sampler
     StageTimings timings;
     // intermediates (keep_intermediates)
     std::vector<float> noise, pixel_static, davit_static, visual_tokens, context_token, encoder_input,

@@ -165,15 +165,17 @@ TEST(InstalledPackage, ExamplesBuiltOutOfTreeMatchTheInstalledCli) {
     const std::string so = "libthinkproprio.so." + std::to_string(TP_ABI_VERSION);
     for (const std::string& f : std::vector<std::string>{"include/thinkproprio.h", "lib/libthinkproprio.so", "lib/" + so, "lib/libthinkproprio.a",
                                 "bin/thinkproprio", "lib/cmake/thinkproprio/thinkproprioConfig.cmake",
-                                "lib/cmake/thinkproprio/thinkproprioConfigVersion.cmake", "lib/pkgconfig/thinkproprio.pc"})
+                                "lib/cmake/thinkproprio/thinkproprioConfigVersion.cmake", "lib/pkgconfig/thinkproprio.pc",
+                                "lib/python3/dist-packages/thinkproprio/__init__.py"})
         EXPECT_TRUE(fs::exists(prefix + "/" + f)) << f;
     // nothing installed points back into the checkout or the build folder (but the CLI: its `bench` defaults to
     // the checkout's demo images and runs the PyTorch reference script from it, development features)
     for (auto& e : fs::recursive_directory_iterator(prefix)) {
         if (!e.is_regular_file()) continue;
         const std::string text = tp_test::read_file(e.path().string());
-        if (e.path().filename() != "thinkproprio")
+        if (e.path().filename() != "thinkproprio") {
             EXPECT_EQ(text.find(TP_SOURCE_DIR), std::string::npos) << e.path() << " names the source tree";
+        }
         EXPECT_EQ(text.find(TP_BINARY_DIR), std::string::npos) << e.path() << " names the build folder";
     }
 
@@ -214,6 +216,12 @@ TEST(InstalledPackage, ExamplesBuiltOutOfTreeMatchTheInstalledCli) {
     r = tp_test::run("LD_LIBRARY_PATH=" + q(prefix + "/lib") + " " + q(plain + "/predict") + predict_args(in));
     ASSERT_EQ(r.exit_code, 0) << r.err;
     expect_same_chunk(parse_predict(r.out), want, "pkg-config consumer");
+
+    // examples/predict.py through the installed Python module, which finds PREFIX/lib's library by itself
+    r = tp_test::run("env -u THINKPROPRIO_LIBRARY PYTHONPATH=" + q(prefix + "/lib/python3/dist-packages") +
+                     " /usr/bin/python3 " + q(project + "/predict.py") + predict_args(in));
+    ASSERT_EQ(r.exit_code, 0) << r.err;
+    expect_same_chunk(parse_predict(r.out), want, "Python consumer");
 
     // a version the package does not claim to be compatible with is refused
     fs::create_directories(dir + "/v");

@@ -374,8 +374,8 @@ TEST(Prompt, MultiLineInstructionsReachTheModelAsFlowerBuildsThem) {
     Inputs in = make_inputs(112, 15);
     auto predict = [&](const std::string& instruction) {
         tp_observation o{};
-        o.static_view = {in.a.data(), 112, 112, 3};
-        o.gripper_view = {in.b.data(), 112, 112, 3};
+        o.static_view = {in.a.data(), 112, 112, 3, 0};
+        o.gripper_view = {in.b.data(), 112, 112, 3, 0};
         o.instruction = instruction.c_str();
         o.proprio = in.obs.proprio.data();
         o.n_proprio = 15;
@@ -412,7 +412,7 @@ TEST(CApi, LogCallbackGetsEachFailureAtLevelTwo) {
 
 TEST(CApi, PredictsAndReportsErrors) {
     tp_model* model = nullptr;
-    ASSERT_EQ(tp_model_load("/nonexistent/model.gguf", tp_model_default_params(), &model), TP_ERR_MODEL);
+    ASSERT_EQ(tp_model_load("/nonexistent/model.gguf", tp_model_default_params(), &model), TP_ERR_FILE_NOT_FOUND);
     EXPECT_NE(std::string(tp_last_error(nullptr)).find("/nonexistent/model.gguf"), std::string::npos);
     ASSERT_EQ(tp_model_load(fixture().gguf.c_str(), tp_model_default_params(), &model), TP_OK);
     EXPECT_EQ(tp_model_action_window(model), 10);
@@ -426,8 +426,8 @@ TEST(CApi, PredictsAndReportsErrors) {
     ASSERT_EQ(tp_context_new(model, cp, &ctx), TP_OK);
     Inputs in = make_inputs(224, 10);
     tp_observation o{};
-    o.static_view = {in.a.data(), 224, 224, 3};
-    o.gripper_view = {in.b.data(), 224, 224, 3};
+    o.static_view = {in.a.data(), 224, 224, 3, 0};
+    o.gripper_view = {in.b.data(), 224, 224, 3, 0};
     o.instruction = in.obs.instruction.c_str();
     o.proprio = in.obs.proprio.data();
     o.n_proprio = 15;
