@@ -5,7 +5,7 @@
  * context's (or, for loading, the thread's) last-error text says what was wrong, naming the file, tensor, key or
  * argument.
  *
- * Threads: a tp_model (and a tp_scene) may be used by any number of threads at once; a tp_context by one thread at
+ * Threads: a model and a scene may each be used by any number of threads at once; a context by one thread at
  * a time (calls on different contexts may run concurrently, also on one model). The thread's last error (context
  * NULL) is per thread. The log callback is global: it may be called from any thread that calls into the library,
  * one call at a time. tests/capi_test.cpp checks this contract (two contexts on one model from two threads give the

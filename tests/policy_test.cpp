@@ -480,8 +480,8 @@ TEST(CApi, PredictBatchOfThreeEqualsThreeSingleCalls) {
     std::vector<tp_observation> obs(3);
     for (int i = 0; i < 3; ++i) {
         tp_observation& o = obs[i];
-        o.static_view = {ins[i].a.data(), 224, 224, 3};
-        o.gripper_view = {ins[i].b.data(), 224, 224, 3};
+        o.static_view = {ins[i].a.data(), 224, 224, 3, 0};
+        o.gripper_view = {ins[i].b.data(), 224, 224, 3, 0};
         o.instruction = ins[i].obs.instruction.c_str();
         o.proprio = ins[i].obs.proprio.data();
         o.n_proprio = 15;
