@@ -399,7 +399,7 @@ TEST(CApi, LogCallbackGetsEachFailureAtLevelTwo) {
     logged.clear();
     tp_set_log_callback([](int level, const char* msg, void*) { logged.emplace_back(level, msg); }, nullptr);
     tp_model* model = nullptr;
-    EXPECT_EQ(tp_model_load("/nonexistent/model.gguf", tp_model_default_params(), &model), TP_ERR_MODEL);
+    EXPECT_EQ(tp_model_load("/nonexistent/model.gguf", tp_model_default_params(), &model), TP_ERR_FILE_NOT_FOUND);
     ASSERT_EQ(logged.size(), 1u);
     EXPECT_EQ(logged[0].first, 2);
     EXPECT_EQ(logged[0].second, std::string(tp_last_error(nullptr)));
