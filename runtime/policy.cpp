@@ -47,6 +47,9 @@ void policy_encode(const Model& m, PolicyState& st, const Observation& obs, cons
     const int size = opt.image_size > 0 ? opt.image_size : c.image_size;
     const int D = c.text_d, n_act = c.act_window * c.action_dim;
     const bool keep = opt.keep_intermediates;
+    auto check_abort = [&] {
+        if (opt.should_abort && opt.should_abort()) throw Aborted();
+    };
 
     // ---- 1. inputs: proprio ids, prompt ids, images
     if (!m.has_selector() && !obs.proprio.empty() && static_cast<int>(obs.proprio.size()) != c.d_q)
@@ -65,6 +68,7 @@ void policy_encode(const Model& m, PolicyState& st, const Observation& obs, cons
 
     const int views = 2;
     const uint8_t* rgb[views] = {obs.static_rgb, obs.gripper_rgb};
+    const size_t strides[views] = {obs.static_stride, obs.gripper_stride};
     const int widths[views] = {obs.static_width, obs.gripper_width};
     const int heights[views] = {obs.static_height, obs.gripper_height};
     const char* names[views] = {"static image", "gripper image"};
@@ -74,7 +78,7 @@ void policy_encode(const Model& m, PolicyState& st, const Observation& obs, cons
     const size_t view_pixels = static_cast<size_t>(3) * size * size;
     st.pixels.resize(views * view_pixels);
     for (int v = 0; v < views; ++v) {
-        prepare_image(rgb[v], widths[v], heights[v], size, names[v], st.view_pixels);
+        prepare_image(rgb[v], widths[v], heights[v], size, names[v], st.view_pixels, strides[v]);
         std::copy(st.view_pixels.begin(), st.view_pixels.end(), st.pixels.begin() + v * view_pixels);
     }
     out.timings.preprocess = ms_since(t0);
@@ -93,6 +97,7 @@ void policy_encode(const Model& m, PolicyState& st, const Observation& obs, cons
         image_tokens(m, &st.grid_tokens[v * grid_floats], gh, gw, st.pooled,
                      &st.visual[static_cast<size_t>(v) * tokens_per_view * D], pool);
     out.timings.vision = ms_since(t0);
+    check_abort();
     const int Nv = views * tokens_per_view;
     out.n_visual_tokens = Nv;
 
@@ -158,12 +163,14 @@ void policy_encode(const Model& m, PolicyState& st, const Observation& obs, cons
     }
 
     // ---- 4. BART encoder
+    check_abort();
     t0 = Clock::now();
     encoder_forward(m, st.sequence.data(), N, st.encoder, pool);
     out.timings.encoder = ms_since(t0);
     if (keep) out.encoder_output = st.sequence;
 
     // ---- 5. action head: the cross-attention keys / values once per chunk, whatever the sampler
+    check_abort();
     t0 = Clock::now();
     action_context(m, st.sequence.data(), N, st.action_ctx, pool);
     if (keep) out.context = st.action_ctx.context;
@@ -181,7 +188,7 @@ void policy_encode(const Model& m, PolicyState& st, const Observation& obs, cons
 }
 
 void policy_sample(const Model& m, PolicyState& st, const SamplerSpec& spec, bool keep_intermediates,
-                   PolicyResult& out) {
+                   PolicyResult& out, const std::function<bool()>& should_abort) {
     const ModelConfig& c = m.config();
     ThreadPool* pool = &st.pool();
     const int n_act = c.act_window * c.action_dim;
@@ -190,7 +197,9 @@ void policy_sample(const Model& m, PolicyState& st, const SamplerSpec& spec, boo
     const SamplerSpec resolved = resolve_sampler_spec(spec, c.num_sampling_steps);
     st.z = st.noise;
     // ---- 6. the sampler: the velocity v(z, t) is one flow-transformer pass over the act_window tokens
-    auto velocity = [&m, &st, pool](const float* z, double t, float* v) {
+    auto velocity = [&m, &st, pool, &should_abort](const float* z, double t, float* v) {
+        // asked before each velocity evaluation; Aborted passes through the SUNDIALS callbacks (rethrown)
+        if (should_abort && should_abort()) throw Aborted();
         time_conditioning(m, t, st.time_cond, pool);
         flow_velocity(m, st.action_ctx, st.time_cond, z, v, st.action, pool);
     };
@@ -210,7 +219,7 @@ void policy_sample(const Model& m, PolicyState& st, const SamplerSpec& spec, boo
 void policy_predict(const Model& m, PolicyState& st, const Observation& obs, const PolicyOptions& opt,
                     PolicyResult& out) {
     policy_encode(m, st, obs, opt, out);
-    policy_sample(m, st, opt.sampler, opt.keep_intermediates, out);
+    policy_sample(m, st, opt.sampler, opt.keep_intermediates, out, opt.should_abort);
 }
 
 void policy_predict_batch(const Model& m, PolicyState& st, const std::vector<Observation>& obs,

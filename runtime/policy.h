@@ -7,10 +7,12 @@
 // packing buffer per thread that kernels/ matmul grows to its largest need (kernels/kernels.h).
 #pragma once
 #include <cstdint>
+#include <functional>
 #include <memory>
 #include <string>
 #include <vector>
 
+#include "base/error.h"
 #include "kernels/kernels.h"
 #include "runtime/action_head.h"
 #include "runtime/davit.h"
@@ -27,6 +29,7 @@ struct Observation {
     int static_width = 0, static_height = 0;
     const uint8_t* gripper_rgb = nullptr;
     int gripper_width = 0, gripper_height = 0;
+    size_t static_stride = 0, gripper_stride = 0;  // bytes per row; 0: tightly packed (width * 3)
     std::string instruction;
     std::vector<double> proprio;          // d_q raw values (ignored in FLOWER mode)
     const float* noise = nullptr;         // act_window x action_dim initial z at t = 1; null: drawn from seed
@@ -40,6 +43,14 @@ struct PolicyOptions {
     int image_size = 0;      // 0: the model's image_size; else images are brought to this size (e.g. 112)
     SamplerSpec sampler;     // default-constructed: the model's euler:num_sampling_steps
     bool keep_intermediates = false;  // fill the debug fields of PolicyResult (for --dump and tests)
+    // Asked between stages and before every velocity evaluation; true stops the step by throwing Aborted (the
+    // state stays usable for the next step).
+    std::function<bool()> should_abort;
+};
+
+// What policy_predict throws when should_abort says so.
+struct Aborted : Error {
+    Aborted() : Error("aborted by the abort callback") {}
 };
 
 struct StageTimings {
@@ -102,8 +113,9 @@ void policy_predict(const Model& m, PolicyState& st, const Observation& obs, con
 // the sampler fields and timings. policy_sample can run any number of times after one policy_encode.
 void policy_encode(const Model& m, PolicyState& st, const Observation& obs, const PolicyOptions& opt,
                    PolicyResult& out);
+// should_abort is asked before each velocity evaluation (policy_encode asks opt.should_abort between stages).
 void policy_sample(const Model& m, PolicyState& st, const SamplerSpec& spec, bool keep_intermediates,
-                   PolicyResult& out);
+                   PolicyResult& out, const std::function<bool()>& should_abort = {});
 
 // B observations, each exactly as a single call (FLOWER pads a batch's prompts with unmasked <pad> tokens, which
 // makes its results depend on the batch; here every observation keeps its own sequence length).

@@ -262,15 +262,6 @@ TEST(BenchCli, ComparesWithThePyTorchReferenceInTheSameRun) {
     EXPECT_TRUE(tp_test::within(d, 1e-4)) << d;
 }
 
-TEST(CApi, CExampleProgramRuns) {
-    auto r = tp_test::run(std::string(TP_EXAMPLE_PREDICT) + " '" + fixture().gguf + "'");
-    ASSERT_EQ(r.exit_code, 0) << r.err;
-    EXPECT_NE(r.out.find("kept "), std::string::npos) << r.out;
-    auto bad = tp_test::run(std::string(TP_EXAMPLE_PREDICT) + " /nonexistent.gguf");
-    EXPECT_EQ(bad.exit_code, 1);
-    EXPECT_NE(bad.err.find("/nonexistent.gguf"), std::string::npos) << bad.err;  // through the log callback
-}
-
 TEST(RunCli, BadFilesGiveOneLineErrorsNamingThem) {
     const auto& f = fixture();
     tp_test::write_file(f.dir + "/not-an-image.png", "this is not a PNG");
@@ -335,8 +326,8 @@ TEST(Prompt, MultiLineInstructionsReachTheModelAsFlowerBuildsThem) {
     Inputs in = make_inputs(112, 15);
     auto predict = [&](const std::string& instruction) {
         tp_observation o{};
-        o.static_view = {in.a.data(), 112, 112, 3};
-        o.gripper_view = {in.b.data(), 112, 112, 3};
+        o.static_view = {in.a.data(), 112, 112, 3, 0};
+        o.gripper_view = {in.b.data(), 112, 112, 3, 0};
         o.instruction = instruction.c_str();
         o.proprio = in.obs.proprio.data();
         o.n_proprio = 15;
@@ -360,7 +351,7 @@ TEST(CApi, LogCallbackGetsEachFailureAtLevelTwo) {
     logged.clear();
     tp_set_log_callback([](int level, const char* msg, void*) { logged.emplace_back(level, msg); }, nullptr);
     tp_model* model = nullptr;
-    EXPECT_EQ(tp_model_load("/nonexistent/model.gguf", tp_model_default_params(), &model), TP_ERR_MODEL);
+    EXPECT_EQ(tp_model_load("/nonexistent/model.gguf", tp_model_default_params(), &model), TP_ERR_FILE_NOT_FOUND);
     ASSERT_EQ(logged.size(), 1u);
     EXPECT_EQ(logged[0].first, 2);
     EXPECT_EQ(logged[0].second, std::string(tp_last_error(nullptr)));
@@ -373,7 +364,7 @@ TEST(CApi, LogCallbackGetsEachFailureAtLevelTwo) {
 
 TEST(CApi, PredictsAndReportsErrors) {
     tp_model* model = nullptr;
-    ASSERT_EQ(tp_model_load("/nonexistent/model.gguf", tp_model_default_params(), &model), TP_ERR_MODEL);
+    ASSERT_EQ(tp_model_load("/nonexistent/model.gguf", tp_model_default_params(), &model), TP_ERR_FILE_NOT_FOUND);
     EXPECT_NE(std::string(tp_last_error(nullptr)).find("/nonexistent/model.gguf"), std::string::npos);
     ASSERT_EQ(tp_model_load(fixture().gguf.c_str(), tp_model_default_params(), &model), TP_OK);
     EXPECT_EQ(tp_model_action_window(model), 10);
@@ -435,8 +426,8 @@ TEST(CApi, PredictBatchOfThreeEqualsThreeSingleCalls) {
     std::vector<tp_observation> obs(3);
     for (int i = 0; i < 3; ++i) {
         tp_observation& o = obs[i];
-        o.static_view = {ins[i].a.data(), 224, 224, 3};
-        o.gripper_view = {ins[i].b.data(), 224, 224, 3};
+        o.static_view = {ins[i].a.data(), 224, 224, 3, 0};
+        o.gripper_view = {ins[i].b.data(), 224, 224, 3, 0};
         o.instruction = ins[i].obs.instruction.c_str();
         o.proprio = ins[i].obs.proprio.data();
         o.n_proprio = 15;

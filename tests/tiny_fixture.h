@@ -70,8 +70,8 @@ inline Inputs make_inputs(int size, int seed, const std::string& instruction = "
 // The C API's view of in (pointers into it; in must outlive the result): both views, instruction, proprio, seed.
 inline tp_observation c_observation(const Inputs& in) {
     tp_observation o{};
-    o.static_view = {in.a.data(), in.obs.static_width, in.obs.static_height, 3};
-    o.gripper_view = {in.b.data(), in.obs.gripper_width, in.obs.gripper_height, 3};
+    o.static_view = {in.a.data(), in.obs.static_width, in.obs.static_height, 3, 0};
+    o.gripper_view = {in.b.data(), in.obs.gripper_width, in.obs.gripper_height, 3, 0};
     o.instruction = in.obs.instruction.c_str();
     o.proprio = in.obs.proprio.data();
     o.n_proprio = static_cast<int>(in.obs.proprio.size());
