@@ -1,10 +1,10 @@
-// AVX2 + FMA + F16C matmul kernels (compiled with -mavx2 -mfma -mf16c, see CMakeLists.txt). Called only when the
-// dispatcher chose Isa::AVX2. No standard-library templates here (see kernels/matmul_internal.h).
+// AVX2 + FMA + F16C matmul kernels (compiled with -mavx2 -mfma -mf16c, see CMakeLists.txt): micro-kernels, packing
+// and dequantisation for the driver in kernels/matmul.cpp. Called only when the dispatcher chose Isa::AVX2. No
+// standard-library templates here (see kernels/matmul_internal.h).
 //
-// Same algorithms as kernels/matmul_avx512.cpp with 8-lane vectors: large M uses packed KC x 16 weight panels and a
-// 6 x 16 register tile (12 ymm accumulators), one FMA per (element, k) in k order, continued through y between K
-// blocks, then + bias; small M uses 8-lane dot products (lane l takes k = l mod 8), a fixed horizontal reduction,
-// then + bias.
+// Same algorithms as kernels/matmul_avx512.cpp with 8-lane vectors: the GEMM micro-kernel is a 6 x 16 register tile
+// (12 ymm accumulators) over one panel, one FMA per (element, k) in k order, continued through y between K blocks,
+// then + bias; small M uses 8-lane dot products (lane l takes k = l mod 8) and a fixed horizontal reduction.
 #include <immintrin.h>
 
 #include <cstring>
@@ -20,7 +20,6 @@ constexpr int NR = 16;
 constexpr int KC = 256;
 constexpr int NC = 512;
 
-inline int64_t imin(int64_t a, int64_t b) { return a < b ? a : b; }
 
 // Lanes [0, n) set (n clamped to 0..8), for maskload / maskstore.
 inline __m256i tail_mask(int64_t n) {
@@ -119,45 +118,19 @@ inline void transpose8(const float* const* src, int64_t off, float* dst, int64_t
     _mm256_storeu_ps(dst + 7 * ld, _mm256_permute2f128_ps(s3, s7, 0x31));
 }
 
-// Packs weight columns [nb0, nb1) x depth [k0, k0 + kc) into consecutive kc x NR panels: bp[k * NR + j].
-void pack_b(const MatmulProblem& p, int64_t nb0, int64_t nb1, int64_t k0, int kc, float* bp, float* tmp,
-            const float* zeros) {
-    const size_t seg_bytes = p.w_stride * size_t(kc) / size_t(p.K);  // bytes of one row's [k0, k0 + kc)
-    const size_t seg_off = p.w_stride * size_t(k0) / size_t(p.K);
-    for (int64_t jb = nb0; jb < nb1; jb += NR) {
-        // Prefetch the next panel's row segments: NR short strided reads are too irregular for the hardware
-        // prefetcher, and the weights usually come from L3 or DRAM.
-        for (int64_t n = jb + NR; n < jb + 2 * NR && n < nb1; ++n) {
-            const char* s = reinterpret_cast<const char*>(p.w + size_t(n) * p.w_stride + seg_off);
-            for (size_t b = 0; b < seg_bytes; b += 64) _mm_prefetch(s + b, _MM_HINT_T0);
-        }
-        const float* rows[NR];
-        for (int j = 0; j < NR; ++j) {
-            const int64_t n = jb + j;
-            if (n >= nb1) {
-                rows[j] = zeros;
-            } else {
-                // f32 rows are copied too: transposing straight from W reads NR rows a (often 4 KiB-multiple)
-                // stride apart, which thrashes L1 sets.
-                dequant_segment(p.type, p.w + size_t(n) * p.w_stride, k0, kc, tmp + j * KC);
-                rows[j] = tmp + j * KC;
-            }
-        }
-        float* dst = bp + ((jb - nb0) / NR) * int64_t(kc) * NR;
-        int k = 0;
-        for (; k + 8 <= kc; k += 8)
-            for (int g = 0; g < NR; g += 8) transpose8(rows + g, k, dst + int64_t(k) * NR + g, NR);
-        for (; k < kc; ++k)
-            for (int j = 0; j < NR; ++j) dst[int64_t(k) * NR + j] = rows[j][k];
-    }
+void transpose_panel(const float* const* rows, int kc, float* dst) {
+    int k = 0;
+    for (; k + 8 <= kc; k += 8)
+        for (int g = 0; g < NR; g += 8) transpose8(rows + g, k, dst + int64_t(k) * NR + g, NR);
+    for (; k < kc; ++k)
+        for (int j = 0; j < NR; ++j) dst[int64_t(k) * NR + j] = rows[j][k];
 }
 
 // ap[k * R + i] = x[i * ldx + k], i < R, k < kc.
-template <int R>
-void pack_a(const float* x, int64_t ldx, int kc, float* ap) {
-    for (int i = 0; i < R; ++i) {
+void pack_a(int rows, const float* x, int64_t ldx, int kc, float* ap) {
+    for (int i = 0; i < rows; ++i) {
         const float* xr = x + i * ldx;
-        for (int k = 0; k < kc; ++k) ap[k * R + i] = xr[k];
+        for (int k = 0; k < kc; ++k) ap[k * rows + i] = xr[k];
     }
 }
 
@@ -214,40 +187,15 @@ void ukernel(int kc, const float* ap, const float* bp, float* c, int64_t ldc, in
     for (int i = 0; i < R; ++i) store_cols(c + i * ldc, nv, c0[i], c1[i]);
 }
 
-template <int R>
-void row_block(const MatmulProblem& p, int64_t mb, int64_t nc0, int64_t nc1, int64_t k0, int kc, bool accumulate,
-               bool last, const float* bp, float* ap) {
-    pack_a<R>(p.x + mb * p.ldx + k0, p.ldx, kc, ap);
-    for (int64_t jb = nc0; jb < nc1; jb += NR) {
-        const int nv = int(imin(NR, nc1 - jb));
-        const float* bias = (last && p.bias) ? p.bias + jb : nullptr;
-        ukernel<R>(kc, ap, bp + ((jb - nc0) / NR) * int64_t(kc) * NR, p.y + mb * p.ldy + jb, p.ldy, nv, accumulate,
-                   bias);
-    }
-}
-
-void gemm(const MatmulProblem& p, int64_t m0, int64_t m1, int64_t n0, int64_t n1, float* scratch) {
-    float* bp = scratch;          // KC * NC
-    float* tmp = bp + KC * NC;    // NR * KC
-    float* ap = tmp + NR * KC;    // MR * KC
-    float* zeros = ap + MR * KC;  // KC
-    std::memset(zeros, 0, sizeof(float) * KC);
-    for (int64_t nc0 = n0; nc0 < n1; nc0 += NC) {
-        const int64_t nc1 = imin(nc0 + NC, n1);
-        for (int64_t k0 = 0; k0 < p.K; k0 += KC) {
-            const int kc = int(imin(KC, p.K - k0));
-            const bool accumulate = k0 > 0, last = k0 + kc == p.K;
-            pack_b(p, nc0, nc1, k0, kc, bp, tmp, zeros);
-            for (int64_t mb = m0; mb < m1; mb += MR) {
-                switch (imin(MR, m1 - mb)) {
+void ukernel_rows(int rows, int kc, const float* ap, const float* bp, size_t panel_stride, float* c, int64_t ldc,
+                  int nv, bool accumulate, const float* bias) {
+    (void)panel_stride;  // nr = one panel
+    switch (rows) {
 #define TP_ROWS(r) \
-    case r: row_block<r>(p, mb, nc0, nc1, k0, kc, accumulate, last, bp, ap); break;
-                    TP_ROWS(1) TP_ROWS(2) TP_ROWS(3) TP_ROWS(4) TP_ROWS(5) TP_ROWS(6)
+    case r: ukernel<r>(kc, ap, bp, c, ldc, nv, accumulate, bias); break;
+        TP_ROWS(1) TP_ROWS(2) TP_ROWS(3) TP_ROWS(4) TP_ROWS(5) TP_ROWS(6)
 #undef TP_ROWS
-                    default: break;
-                }
-            }
-        }
+        default: break;
     }
 }
 
@@ -287,54 +235,27 @@ void dot_tile(const float* x, int64_t ldx, const float* const* w, int64_t K, flo
         }
 }
 
-template <int GM, int GN>
-void dot_store(const MatmulProblem& p, int64_t mb, int64_t nb, const float* const* rows) {
-    float out[GM * GN];
-    dot_tile<GM, GN>(p.x + mb * p.ldx, p.ldx, rows, p.K, out);
-    for (int m = 0; m < GM; ++m) {
-        float* yr = p.y + (mb + m) * p.ldy + nb;
-        for (int n = 0; n < GN; ++n) yr[n] = p.bias ? out[m * GN + n] + p.bias[nb + n] : out[m * GN + n];
+template <int GN>
+void dot_gn(int gm, const float* x, int64_t ldx, const float* const* w, int64_t K, float* out) {
+    switch (gm) {
+        case 3: dot_tile<3, GN>(x, ldx, w, K, out); break;
+        case 2: dot_tile<2, GN>(x, ldx, w, K, out); break;
+        default: dot_tile<1, GN>(x, ldx, w, K, out); break;
     }
 }
 
-template <int GN, int GMX>
-void dot_rows(const MatmulProblem& p, int64_t nb, const float* const* rows) {
-    int64_t mb = 0;
-    for (; mb + GMX <= p.M; mb += GMX) dot_store<GMX, GN>(p, mb, nb, rows);
-    const int64_t rem = p.M - mb;
-    if constexpr (GMX > 1) if (rem == 1) dot_store<1, GN>(p, mb, nb, rows);
-    if constexpr (GMX > 2) if (rem == 2) dot_store<2, GN>(p, mb, nb, rows);
-    if constexpr (GMX > 3) if (rem == 3) dot_store<3, GN>(p, mb, nb, rows);
-}
-
-void gemv(const MatmulProblem& p, int64_t n0, int64_t n1, float* scratch) {
-    const int64_t kpad = (p.K + 15) & ~int64_t(15);
-    const int gn = p.M <= 1 ? 8 : 4;
-    for (int64_t nb = n0; nb < n1; nb += gn) {
-        const int g = int(imin(gn, n1 - nb));
-        const float* rows[8];
-        for (int j = 0; j < g; ++j) {
-            const uint8_t* wr = p.w + size_t(nb + j) * p.w_stride;
-            if (p.type == GGMLType::F32) {
-                rows[j] = reinterpret_cast<const float*>(wr);
-            } else {
-                dequant_segment(p.type, wr, 0, p.K, scratch + j * kpad);
-                rows[j] = scratch + j * kpad;
-            }
-        }
-        if (g == 8) {
-            dot_rows<8, 1>(p, nb, rows);
-        } else if (g == 4) {
-            dot_rows<4, 3>(p, nb, rows);
-        } else {
-            for (int j = 0; j < g; ++j) dot_rows<1, 3>(p, nb + j, rows + j);
-        }
-    }
+void dot(int gm, int gn, const float* x, int64_t ldx, const float* const* w, int64_t K, float* out) {
+    if (gn == 8) dot_gn<8>(gm, x, ldx, w, K, out);
+    else if (gn == 4) dot_gn<4>(gm, x, ldx, w, K, out);
+    else dot_gn<1>(gm, x, ldx, w, K, out);
 }
 
 }  // namespace
 
-extern const IsaKernels kKernelsAvx2 = {"avx2", MR, NR, KC, NC, &gemm, &gemv};
+extern const IsaKernels kKernelsAvx2 = {
+    "avx2",
+    {MR, NR, KC, NC, &dequant_segment, &transpose_panel, &pack_a, &ukernel_rows, &dot, 3, 1},
+};
 
 }  // namespace kern
 }  // namespace tp

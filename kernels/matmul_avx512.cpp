@@ -1,13 +1,12 @@
-// AVX-512 matmul kernels (compiled with -mavx512f/bw/vl/dq, see CMakeLists.txt). Called only when the dispatcher
-// chose Isa::AVX512. No standard-library templates here (see kernels/matmul_internal.h); everything file-local.
+// AVX-512 matmul kernels (compiled with -mavx512f/bw/vl/dq, see CMakeLists.txt): micro-kernels, packing and
+// dequantisation for the driver in kernels/matmul.cpp. Called only when the dispatcher chose Isa::AVX512. No
+// standard-library templates here (see kernels/matmul_internal.h); everything file-local.
 //
-// Large M: GotoBLAS-style. Per (NC columns, KC depth) block the weights are dequantised and packed into KC x 32
-// column panels, activations into KC x MR row panels, and a 12 x 32 register-tile microkernel (24 zmm
-// accumulators) runs k in order with one FMA per (element, k): y[m,n] = fma chain over k = 0..K-1 (continued
-// through y between K blocks), then + bias.
-// Small M: dot-product form. Up to 8 weight rows are dequantised once into scratch (f32 rows are read in place) and
-// each is dotted with every activation row: 16 lane partial sums per element (lane l takes k = l mod 16), FMA in k
-// order, then a fixed horizontal reduction, then + bias.
+// GEMM micro-kernel: a 12 x 32 register tile (24 zmm accumulators) over two adjacent 16-column panels, k in order
+// with one FMA per (element, k): y[m,n] = fma chain over k = 0..K-1 (continued through y between K blocks), then
+// + bias.
+// Small M: dot-product form: 16 lane partial sums per element (lane l takes k = l mod 16), FMA in k order, then a
+// fixed horizontal reduction.
 // GCC 12 reports its own intrinsics' `__Y = __Y` placeholders as maybe-uninitialized (GCC bug 105593).
 #pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
 #pragma GCC diagnostic ignored "-Wuninitialized"
@@ -22,11 +21,10 @@ namespace kern {
 namespace {
 
 constexpr int MR = 12;
-constexpr int NR = 32;
+constexpr int NR = 2 * kPanel;  // two adjacent 16-column panels
 constexpr int KC = 256;
 constexpr int NC = 512;
 
-inline int64_t imin(int64_t a, int64_t b) { return a < b ? a : b; }
 
 inline __mmask16 tail_mask(int64_t n) { return n >= 16 ? __mmask16(0xFFFF) : __mmask16((1u << n) - 1u); }
 
@@ -120,43 +118,16 @@ inline void transpose8(const float* const* src, int64_t off, float* dst, int64_t
     _mm256_storeu_ps(dst + 7 * ld, _mm256_permute2f128_ps(s3, s7, 0x31));
 }
 
-// Packs weight columns [nb0, nb1) x depth [k0, k0 + kc) into consecutive kc x NR panels: bp[k * NR + j].
-// Columns past nb1 are zero.
-void pack_b(const MatmulProblem& p, int64_t nb0, int64_t nb1, int64_t k0, int kc, float* bp, float* tmp,
-            const float* zeros) {
-    const size_t seg_bytes = p.w_stride * size_t(kc) / size_t(p.K);  // bytes of one row's [k0, k0 + kc)
-    const size_t seg_off = p.w_stride * size_t(k0) / size_t(p.K);
-    for (int64_t jb = nb0; jb < nb1; jb += NR) {
-        // Prefetch the next panel's row segments: NR short strided reads are too irregular for the hardware
-        // prefetcher, and the weights usually come from L3 or DRAM.
-        for (int64_t n = jb + NR; n < jb + 2 * NR && n < nb1; ++n) {
-            const char* s = reinterpret_cast<const char*>(p.w + size_t(n) * p.w_stride + seg_off);
-            for (size_t b = 0; b < seg_bytes; b += 64) _mm_prefetch(s + b, _MM_HINT_T0);
-        }
-        const float* rows[NR];
-        for (int j = 0; j < NR; ++j) {
-            const int64_t n = jb + j;
-            if (n >= nb1) {
-                rows[j] = zeros;
-            } else {
-                // f32 rows are copied too: transposing straight from W reads NR rows a (often 4 KiB-multiple)
-                // stride apart, which thrashes L1 sets.
-                dequant_segment(p.type, p.w + size_t(n) * p.w_stride, k0, kc, tmp + j * KC);
-                rows[j] = tmp + j * KC;
-            }
-        }
-        float* dst = bp + ((jb - nb0) / NR) * int64_t(kc) * NR;
-        int k = 0;
-        for (; k + 8 <= kc; k += 8)
-            for (int g = 0; g < NR; g += 8) transpose8(rows + g, k, dst + int64_t(k) * NR + g, NR);
-        for (; k < kc; ++k)
-            for (int j = 0; j < NR; ++j) dst[int64_t(k) * NR + j] = rows[j][k];
-    }
+void transpose_panel(const float* const* rows, int kc, float* dst) {
+    int k = 0;
+    for (; k + 8 <= kc; k += 8)
+        for (int g = 0; g < kPanel; g += 8) transpose8(rows + g, k, dst + int64_t(k) * kPanel + g, kPanel);
+    for (; k < kc; ++k)
+        for (int j = 0; j < kPanel; ++j) dst[int64_t(k) * kPanel + j] = rows[j][k];
 }
 
 // ap[k * R + i] = x[i * ldx + k], i < R, k < kc.
-template <int R>
-void pack_a(const float* x, int64_t ldx, int kc, float* ap) {
+void pack_a(int R, const float* x, int64_t ldx, int kc, float* ap) {
     int i0 = 0;
     for (; i0 + 8 <= R; i0 += 8) {
         const float* rows[8];
@@ -172,32 +143,33 @@ void pack_a(const float* x, int64_t ldx, int kc, float* ap) {
     }
 }
 
-// c[i, j] (i < R, j < nv) = (accumulate ? c : 0) + sum_k ap[k, i] * bp[k, j] (FMA chain in k order), + bias[j]
-// when bias is given.
-template <int R>
-void ukernel(int kc, const float* ap, const float* bp, float* c, int64_t ldc, int nv, bool accumulate,
-             const float* bias) {
+// c[i, j] (i < R, j < nv) = (accumulate ? c : 0) + sum_k ap[k, i] * B[k, j] (FMA chain in k order), + bias[j]
+// when bias is given. TWO: columns 16..31 from the second panel (nv > 16).
+template <int R, bool TWO>
+void ukernel(int kc, const float* ap, const float* bp, size_t panel_stride, float* c, int64_t ldc, int nv,
+             bool accumulate, const float* bias) {
     __m512 c0[R], c1[R];
     const __mmask16 m0 = tail_mask(nv), m1 = nv > 16 ? tail_mask(nv - 16) : __mmask16(0);
+    const float* bp1 = bp + panel_stride;
     if (accumulate) {
         #pragma GCC unroll 16
         for (int i = 0; i < R; ++i) {
             c0[i] = _mm512_maskz_loadu_ps(m0, c + i * ldc);
-            c1[i] = _mm512_maskz_loadu_ps(m1, c + i * ldc + 16);
+            if (TWO) c1[i] = _mm512_maskz_loadu_ps(m1, c + i * ldc + 16);
         }
     } else {
         #pragma GCC unroll 16
         for (int i = 0; i < R; ++i) c0[i] = c1[i] = _mm512_setzero_ps();
     }
     for (int k = 0; k < kc; ++k) {
-        const __m512 b0 = _mm512_load_ps(bp + k * NR);
-        const __m512 b1 = _mm512_load_ps(bp + k * NR + 16);
+        const __m512 b0 = _mm512_load_ps(bp + k * kPanel);
+        const __m512 b1 = TWO ? _mm512_load_ps(bp1 + k * kPanel) : b0;
         const float* a = ap + k * R;
         #pragma GCC unroll 16
         for (int i = 0; i < R; ++i) {
             const __m512 av = _mm512_set1_ps(a[i]);
             c0[i] = _mm512_fmadd_ps(av, b0, c0[i]);
-            c1[i] = _mm512_fmadd_ps(av, b1, c1[i]);
+            if (TWO) c1[i] = _mm512_fmadd_ps(av, b1, c1[i]);
         }
     }
     if (bias) {
@@ -205,50 +177,35 @@ void ukernel(int kc, const float* ap, const float* bp, float* c, int64_t ldc, in
         #pragma GCC unroll 16
         for (int i = 0; i < R; ++i) {
             c0[i] = _mm512_add_ps(c0[i], bb0);
-            c1[i] = _mm512_add_ps(c1[i], bb1);
+            if (TWO) c1[i] = _mm512_add_ps(c1[i], bb1);
         }
     }
     #pragma GCC unroll 16
     for (int i = 0; i < R; ++i) {
         _mm512_mask_storeu_ps(c + i * ldc, m0, c0[i]);
-        _mm512_mask_storeu_ps(c + i * ldc + 16, m1, c1[i]);
+        if (TWO) _mm512_mask_storeu_ps(c + i * ldc + 16, m1, c1[i]);
     }
 }
 
-template <int R>
-void row_block(const MatmulProblem& p, int64_t mb, int64_t nc0, int64_t nc1, int64_t k0, int kc, bool accumulate,
-               bool last, const float* bp, float* ap) {
-    pack_a<R>(p.x + mb * p.ldx + k0, p.ldx, kc, ap);
-    for (int64_t jb = nc0; jb < nc1; jb += NR) {
-        const int nv = int(imin(NR, nc1 - jb));
-        const float* bias = (last && p.bias) ? p.bias + jb : nullptr;
-        ukernel<R>(kc, ap, bp + ((jb - nc0) / NR) * int64_t(kc) * NR, p.y + mb * p.ldy + jb, p.ldy, nv, accumulate,
-                   bias);
-    }
-}
-
-void gemm(const MatmulProblem& p, int64_t m0, int64_t m1, int64_t n0, int64_t n1, float* scratch) {
-    float* bp = scratch;             // KC * NC
-    float* tmp = bp + KC * NC;       // NR * KC
-    float* ap = tmp + NR * KC;       // MR * KC
-    float* zeros = ap + MR * KC;     // KC
-    std::memset(zeros, 0, sizeof(float) * KC);
-    for (int64_t nc0 = n0; nc0 < n1; nc0 += NC) {
-        const int64_t nc1 = imin(nc0 + NC, n1);
-        for (int64_t k0 = 0; k0 < p.K; k0 += KC) {
-            const int kc = int(imin(KC, p.K - k0));
-            const bool accumulate = k0 > 0, last = k0 + kc == p.K;
-            pack_b(p, nc0, nc1, k0, kc, bp, tmp, zeros);
-            for (int64_t mb = m0; mb < m1; mb += MR) {
-                switch (imin(MR, m1 - mb)) {
+void ukernel_rows(int rows, int kc, const float* ap, const float* bp, size_t panel_stride, float* c, int64_t ldc,
+                  int nv, bool accumulate, const float* bias) {
+    if (nv > kPanel) {
+        switch (rows) {
 #define TP_ROWS(r) \
-    case r: row_block<r>(p, mb, nc0, nc1, k0, kc, accumulate, last, bp, ap); break;
-                    TP_ROWS(1) TP_ROWS(2) TP_ROWS(3) TP_ROWS(4) TP_ROWS(5) TP_ROWS(6)
-                    TP_ROWS(7) TP_ROWS(8) TP_ROWS(9) TP_ROWS(10) TP_ROWS(11) TP_ROWS(12)
+    case r: ukernel<r, true>(kc, ap, bp, panel_stride, c, ldc, nv, accumulate, bias); break;
+            TP_ROWS(1) TP_ROWS(2) TP_ROWS(3) TP_ROWS(4) TP_ROWS(5) TP_ROWS(6)
+            TP_ROWS(7) TP_ROWS(8) TP_ROWS(9) TP_ROWS(10) TP_ROWS(11) TP_ROWS(12)
 #undef TP_ROWS
-                    default: break;
-                }
-            }
+            default: break;
+        }
+    } else {
+        switch (rows) {
+#define TP_ROWS(r) \
+    case r: ukernel<r, false>(kc, ap, bp, panel_stride, c, ldc, nv, accumulate, bias); break;
+            TP_ROWS(1) TP_ROWS(2) TP_ROWS(3) TP_ROWS(4) TP_ROWS(5) TP_ROWS(6)
+            TP_ROWS(7) TP_ROWS(8) TP_ROWS(9) TP_ROWS(10) TP_ROWS(11) TP_ROWS(12)
+#undef TP_ROWS
+            default: break;
         }
     }
 }
@@ -292,66 +249,30 @@ void dot_tile(const float* x, int64_t ldx, const float* const* w, int64_t K, flo
         }
 }
 
-template <int GM, int GN>
-void dot_store(const MatmulProblem& p, int64_t mb, int64_t nb, const float* const* rows) {
-    float out[GM * GN];
-    dot_tile<GM, GN>(p.x + mb * p.ldx, p.ldx, rows, p.K, out);
-    for (int m = 0; m < GM; ++m) {
-        float* yr = p.y + (mb + m) * p.ldy + nb;
-        for (int n = 0; n < GN; ++n) yr[n] = p.bias ? out[m * GN + n] + p.bias[nb + n] : out[m * GN + n];
+template <int GN>
+void dot_gn(int gm, const float* x, int64_t ldx, const float* const* w, int64_t K, float* out) {
+    switch (gm) {
+        case 6: dot_tile<6, GN>(x, ldx, w, K, out); break;
+        case 5: dot_tile<5, GN>(x, ldx, w, K, out); break;
+        case 4: dot_tile<4, GN>(x, ldx, w, K, out); break;
+        case 3: dot_tile<3, GN>(x, ldx, w, K, out); break;
+        case 2: dot_tile<2, GN>(x, ldx, w, K, out); break;
+        default: dot_tile<1, GN>(x, ldx, w, K, out); break;
     }
 }
 
-// All M rows against GN weight rows starting at nb, GMX activation rows at a time.
-// All M rows against GN weight rows starting at nb, in near-equal groups of at most GMX rows (M = 10 runs as
-// 5 + 5, keeping 20 accumulators busy instead of 4 + 4 + 2).
-template <int GN, int GMX>
-void dot_rows(const MatmulProblem& p, int64_t nb, const float* const* rows) {
-    const int64_t groups = (p.M + GMX - 1) / GMX;
-    int64_t mb = 0;
-    for (int64_t g = 0; g < groups; ++g) {
-        const int64_t gm = (p.M - mb) / (groups - g) + ((p.M - mb) % (groups - g) ? 1 : 0);
-        switch (gm) {
-            case 1: dot_store<1, GN>(p, mb, nb, rows); break;
-            case 2: dot_store<2 <= GMX ? 2 : 1, GN>(p, mb, nb, rows); break;
-            case 3: dot_store<3 <= GMX ? 3 : 1, GN>(p, mb, nb, rows); break;
-            case 4: dot_store<4 <= GMX ? 4 : 1, GN>(p, mb, nb, rows); break;
-            case 5: dot_store<5 <= GMX ? 5 : 1, GN>(p, mb, nb, rows); break;
-            case 6: dot_store<6 <= GMX ? 6 : 1, GN>(p, mb, nb, rows); break;
-            default: break;  // gm <= GMX <= 6
-        }
-        mb += gm;
-    }
-}
-
-void gemv(const MatmulProblem& p, int64_t n0, int64_t n1, float* scratch) {
-    const int64_t kpad = (p.K + 15) & ~int64_t(15);
-    const int gn = p.M <= 2 ? 8 : 4;
-    for (int64_t nb = n0; nb < n1; nb += gn) {
-        const int g = int(imin(gn, n1 - nb));
-        const float* rows[8];
-        for (int j = 0; j < g; ++j) {
-            const uint8_t* wr = p.w + size_t(nb + j) * p.w_stride;
-            if (p.type == GGMLType::F32) {
-                rows[j] = reinterpret_cast<const float*>(wr);
-            } else {
-                dequant_segment(p.type, wr, 0, p.K, scratch + j * kpad);
-                rows[j] = scratch + j * kpad;
-            }
-        }
-        if (g == 8) {
-            dot_rows<8, 2>(p, nb, rows);
-        } else if (g == 4) {
-            dot_rows<4, 6>(p, nb, rows);
-        } else {
-            for (int j = 0; j < g; ++j) dot_rows<1, 6>(p, nb + j, rows + j);
-        }
-    }
+void dot(int gm, int gn, const float* x, int64_t ldx, const float* const* w, int64_t K, float* out) {
+    if (gn == 8) dot_gn<8>(gm, x, ldx, w, K, out);
+    else if (gn == 4) dot_gn<4>(gm, x, ldx, w, K, out);
+    else dot_gn<1>(gm, x, ldx, w, K, out);
 }
 
 }  // namespace
 
-extern const IsaKernels kKernelsAvx512 = {"avx512", MR, NR, KC, NC, &gemm, &gemv};
+extern const IsaKernels kKernelsAvx512 = {
+    "avx512",
+    {MR, NR, KC, NC, &dequant_segment, &transpose_panel, &pack_a, &ukernel_rows, &dot, 6, 2},
+};
 
 }  // namespace kern
 }  // namespace tp
