@@ -3,8 +3,9 @@
 // A feature counts only when both the CPU reports it and the OS saves the register state it needs: AVX/AVX2/FMA/F16C
 // need XCR0 bits 1-2 (SSE + YMM state), AVX-512 additionally bits 5-7 (opmask, ZMM_Hi256, Hi16_ZMM).
 //
-// Isa::AVX512 needs avx512f/bw/vl/dq plus fma/f16c/avx2: exactly the flags *_avx512.cpp files are compiled with
-// (CMakeLists.txt, TP_ISA_FLAGS_avx512), so Skylake-X / Ice Lake class CPUs without avx512_bf16 can use them.
+// Isa::AVX512 needs avx512f/bw/vl/dq plus fma/f16c/avx2; AVX512_VNNI adds avx512vnni; AVX512_BF16 adds
+// avx512bf16 on top of that (every CPU with AVX512_BF16 also has VNNI). Each level's kernel file is compiled with
+// exactly its level's flags (CMakeLists.txt, TP_ISA_FLAGS_<suffix>), so no file can emit an instruction its level does not check.
 #include <atomic>
 #include <cstdlib>
 #include <cstring>
@@ -77,13 +78,15 @@ bool cpu_supports_impl(Isa isa) {
         case Isa::AVX2: return f.avx && f.avx2 && f.fma && f.f16c;
         case Isa::AVX512:
             return f.avx && f.avx2 && f.fma && f.f16c && f.avx512f && f.avx512bw && f.avx512vl && f.avx512dq;
+        case Isa::AVX512_VNNI: return cpu_supports_impl(Isa::AVX512) && f.avx512vnni;
+        case Isa::AVX512_BF16: return cpu_supports_impl(Isa::AVX512_VNNI) && f.avx512bf16;
     }
     return false;
 }
 
 Isa best_supported() {
-    if (cpu_supports_impl(Isa::AVX512)) return Isa::AVX512;
-    if (cpu_supports_impl(Isa::AVX2)) return Isa::AVX2;
+    for (int i = kIsaCount - 1; i > 0; --i)
+        if (cpu_supports_impl(Isa(i))) return Isa(i);
     return Isa::Scalar;
 }
 
@@ -129,6 +132,8 @@ const char* isa_name(Isa isa) {
         case Isa::Scalar: return "scalar";
         case Isa::AVX2: return "avx2";
         case Isa::AVX512: return "avx512";
+        case Isa::AVX512_VNNI: return "avx512vnni";
+        case Isa::AVX512_BF16: return "avx512bf16";
     }
     return "unknown";
 }
@@ -143,7 +148,9 @@ Isa best_isa() {
     if (v == "scalar" || v == "generic" || v == "none") want = Isa::Scalar;
     else if (v == "avx2") want = Isa::AVX2;
     else if (v == "avx512") want = Isa::AVX512;
-    else fail("THINKPROPRIO_ISA=", env, ": expected one of scalar, avx2, avx512, auto");
+    else if (v == "avx512vnni") want = Isa::AVX512_VNNI;
+    else if (v == "avx512bf16") want = Isa::AVX512_BF16;
+    else fail("THINKPROPRIO_ISA=", env, ": expected one of scalar, avx2, avx512, avx512vnni, avx512bf16, auto");
     return int(want) < int(hw) ? want : hw;  // capped at what this CPU (and OS) supports
 }
 
@@ -159,7 +166,7 @@ Isa active_isa() {
 }
 
 void set_active_isa(Isa isa) {
-    if (int(isa) < 0 || int(isa) > int(Isa::AVX512)) fail("set_active_isa: unknown ISA id ", int(isa));
+    if (int(isa) < 0 || int(isa) >= kIsaCount) fail("set_active_isa: unknown ISA id ", int(isa));
     if (!isa_supported(isa))
         fail("set_active_isa(", isa_name(isa), "): this CPU lacks it (features: ", cpu_features().describe(), ")");
     g_active.store(int(isa), std::memory_order_release);

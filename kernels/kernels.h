@@ -5,6 +5,7 @@
 #pragma once
 #include <cstdint>
 #include <functional>
+#include <memory>
 #include <string>
 
 #include "formats/ggml_types.h"
@@ -19,10 +20,13 @@ struct CpuFeatures {
 };
 const CpuFeatures& cpu_features();
 
-enum class Isa { Scalar = 0, AVX2 = 1, AVX512 = 2 };
-const char* isa_name(Isa isa);
-// From cpu_features(); honours env THINKPROPRIO_ISA=scalar|avx2|avx512|auto (capped at what the CPU has; any
-// other value throws tp::Error naming it). active_isa() starts as best_isa().
+// A ladder: each level includes the ones below it. AVX512 = F/BW/VL/DQ (Skylake-X); AVX512_VNNI adds VPDPBUSD
+// (Cascade Lake, Ice Lake); AVX512_BF16 adds VDPBF16PS (Cooper Lake, Sapphire Rapids, Zen 4 / Zen 5).
+enum class Isa { Scalar = 0, AVX2 = 1, AVX512 = 2, AVX512_VNNI = 3, AVX512_BF16 = 4 };
+constexpr int kIsaCount = 5;
+const char* isa_name(Isa isa);  // "scalar", "avx2", "avx512", "avx512vnni", "avx512bf16"
+// From cpu_features(); honours env THINKPROPRIO_ISA=scalar|avx2|avx512|avx512vnni|avx512bf16|auto (capped at what
+// the CPU has; any other value throws tp::Error naming it). active_isa() starts as best_isa().
 Isa best_isa();
 bool isa_supported(Isa isa);    // the CPU (and OS) can run this ISA's kernels; Scalar always
 Isa active_isa();               // what the dispatch uses now
@@ -49,25 +53,79 @@ private:
     int n_threads_;
 };
 
+class PackedWeights;
+
 // A weight matrix in nn.Linear layout: `rows` output features, each a contiguous row of `cols` inputs stored in
 // `type` (for block types cols is a multiple of the block size; row stride = ggml_row_size(type, cols)).
+// `packed`, when set, is the same matrix already laid out in the kernels' panels (pack_weights); matmul then reads
+// only the panels and never re-packs.
 struct WeightRef {
     GGMLType type = GGMLType::F32;
     const void* data = nullptr;
     int64_t rows = 0;  // N
     int64_t cols = 0;  // K
+    const PackedWeights* packed = nullptr;
 };
 
-// y[m*ldy + n] = sum_k x[m*ldx + k] * W[n, k] + (bias ? bias[n] : 0), for m < M, n < W.rows.
-// Activations are f32; weights of any type are widened to f32 (no activation quantisation), accumulation in f32.
-// Weight types: F32, F16, BF16 (any K), Q8_0, Q4_0 (K a multiple of 32); others throw tp::Error. y must not
-// overlap x, W or bias; y's padding (columns N..ldy-1) is never written. pool may be null (single thread).
-// For a given active ISA, results are bitwise identical for every pool size; the kernel (GEMV-style dot products
-// for few rows, packed register-tiled GEMM otherwise, see kernels/matmul.cpp) is chosen from M and K only.
+// How activations and weights meet, by weight type (the "compute format"):
+//  F32, F16 weights: f32 activations x weights widened to f32, f32 multiply-adds.
+//  BF16 weights: activations rounded to bf16 (round to nearest even; f32 subnormals to zero), products of bf16
+//    pairs accumulated in f32 exactly as VDPBF16PS does: per pair (k, k+1), acc = (acc + x[k+1] w[k+1]) + x[k] w[k]
+//    (each product is exact in f32, each add rounded to nearest even).
+//  Q8_0, Q4_0 weights: activations quantised per 32-block like ggml's q8_0 (d = max|x| / 127, q = round-to-even
+//    (x / d), kept as f32 d and int8 q), exact integer dot products per block, then per block
+//    acc = fma(float(sum_k qx qw), dx * dw, acc) in block order.
+// The BF16 and int8 results are bitwise identical on every ISA (scalar, AVX2, AVX-512 with or without VNNI / BF16)
+// and path, except that BF16 products or sums below 2^-126 may flush to zero on VDPBF16PS hardware.
+enum class ComputeFormat { F32 = 0, BF16 = 1, Q8 = 2, Q4 = 3 };
+ComputeFormat compute_format(GGMLType t);  // throws for types matmul does not support
+
+// Weights re-laid out once into the panels the micro-kernels read (16 output columns per panel, k-major inside;
+// docs/gguf-layout.md, "Kernel panel layout"). The layout depends only on the weight type, never on the ISA, so
+// panels packed at model load serve any active ISA. F16 weights are not pre-packed (pack_weights returns null;
+// matmul widens them per call).
+class PackedWeights {
+public:
+    ~PackedWeights();
+    PackedWeights(const PackedWeights&) = delete;
+    PackedWeights& operator=(const PackedWeights&) = delete;
+    GGMLType type() const { return type_; }
+    int64_t rows() const { return rows_; }
+    int64_t cols() const { return cols_; }
+    const uint8_t* data() const { return data_; }  // 64-byte aligned
+    size_t bytes() const { return bytes_; }
+    size_t panel_bytes() const { return panel_bytes_; }  // bytes of one 16-column panel over the whole K
+    // e.g. "panel16 q8 u8x4"; "rows (f16, widened per call)" for the type that is not pre-packed.
+    static const char* layout_name(GGMLType t);
+
+private:
+    friend std::unique_ptr<PackedWeights> pack_weights(const WeightRef& w, ThreadPool* pool);
+    PackedWeights() = default;
+    GGMLType type_ = GGMLType::F32;
+    int64_t rows_ = 0, cols_ = 0;
+    uint8_t* data_ = nullptr;
+    size_t bytes_ = 0, panel_bytes_ = 0;
+};
+// Packs a row-major matrix (w.packed is ignored); null for types that are not pre-packed (F16). pool may be null.
+std::unique_ptr<PackedWeights> pack_weights(const WeightRef& w, ThreadPool* pool);
+
+// y[m*ldy + n] = sum_k x[m*ldx + k] * W[n, k] + (bias ? bias[n] : 0), for m < M, n < W.rows, in the compute format
+// of W's type (above). Weight types: F32, F16, BF16 (any K), Q8_0, Q4_0 (K a multiple of 32); others throw
+// tp::Error. y must not overlap x, W or bias; y's padding (columns N..ldy-1) is never written. pool may be null
+// (single thread). For a given active ISA, results are bitwise identical for every pool size, and with or without
+// pre-packed panels.
 void matmul(const float* x, int64_t M, int64_t ldx, const WeightRef& W, const float* bias, float* y, int64_t ldy,
             ThreadPool* pool);
-// Plain scalar reference of the same contract (double accumulation is NOT used: same f32 maths, naive order).
+// Plain scalar reference of the same contract. F32 / F16: f32 maths in naive k order (the ISA kernels agree within
+// rounding: they fuse multiply-adds); BF16 and Q8_0 / Q4_0: the exact sequence above (the ISA kernels agree bit for
+// bit).
 void matmul_ref(const float* x, int64_t M, int64_t ldx, const WeightRef& W, const float* bias, float* y,
                 int64_t ldy);
+
+// The activation rounding and quantisation of the BF16 and int8 formats, as the kernels do them (references).
+uint16_t round_bf16(float x);  // round to nearest even, f32 subnormals to +-0, NaN stays NaN
+// One 32-block: d = max|x| / 127 (NaN when any x is not finite), q[i] = round-to-even(x[i] * (1 / d)) (0 when
+// d is 0 or NaN); returns sum q[i].
+int quantize_act_block(const float* x, int8_t* q, float* d);
 
 }  // namespace tp

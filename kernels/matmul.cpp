@@ -1,10 +1,16 @@
-// The one matmul driver: argument checks, path choice (small-M dot products vs packed GEMM), the split of the
-// output into tiles over the thread pool, the cache blocking loops and per-thread scratch. The ISA files
-// (kernels/matmul_<isa>.cpp) provide only micro-kernels, packing and dequantisation (kernels/matmul_internal.h).
+// The one matmul driver: argument checks, path choice, the split of the output into tiles over the thread pool, the
+// cache blocking loops, per-call weight packing (when the weights are not pre-packed) and per-thread scratch. The
+// ISA files (kernels/matmul_<isa>.cpp) provide only micro-kernels, activation preparation, packing helpers and
+// dequantisation (kernels/matmul_internal.h).
 //
-// Determinism: each ISA's kernels compute every output element with a fixed sequence of operations that depends
-// only on its x row, its W row, K and the path (which depends on M and K alone), never on which tile it falls in.
-// So the tile split, and with it the thread count, cannot change any bit of the result.
+// Paths: every format runs its register-tile micro-kernel over 16-column weight panels, either all row blocks per
+// panel over all of K (small M: each weight byte read once per call) or GotoBLAS-blocked (NC x KC panel blocks
+// reused across MR-row blocks) for large M.
+//
+// Determinism: each micro-kernel computes every output element with a fixed sequence of operations (its k order,
+// continued through y between K blocks), which depends only on its x row, its W row, K and the format: not on the
+// path, the tile, the thread split or whether the panels were pre-packed. So the thread count cannot change any
+// bit of the result.
 #include <algorithm>
 #include <cstdlib>
 #include <cstring>
@@ -18,21 +24,21 @@ namespace tp {
 
 namespace {
 
-using kern::F32Kernels;
+using kern::F32Helpers;
+using kern::FormatKernels;
 using kern::IsaKernels;
 using kern::kPanel;
 using kern::MatmulProblem;
 
-// Path choice by shape (measured on Zen 4, AVX-512 and AVX2 alike): the dot-product kernel needs no packing and
-// wins for few rows, and up to ~32 rows when K is long enough to amortise its horizontal sums.
-bool use_gemv(int64_t M, int64_t K) { return M <= 16 || (M <= 32 && K >= 1024); }
+// Up to this many row blocks, the small-M loop order (all rows per panel, weights streamed once).
+constexpr int64_t kSmallMRowBlocks = 4;
 // Below this many multiply-adds per thread, extra threads cost more than they save.
 constexpr double kMinMacsPerThread = 1 << 19;
-// Weight rows widened together by the small-M path (the widest dot group).
-constexpr int kGemvMaxRows = 8;
 
 const IsaKernels& kernels_for(Isa isa) {
     switch (isa) {
+        case Isa::AVX512_BF16: return kern::kKernelsAvx512Bf16;
+        case Isa::AVX512_VNNI: return kern::kKernelsAvx512Vnni;
         case Isa::AVX512: return kern::kKernelsAvx512;
         case Isa::AVX2: return kern::kKernelsAvx2;
         default: return kern::kKernelsScalar;
@@ -40,19 +46,19 @@ const IsaKernels& kernels_for(Isa isa) {
 }
 
 inline int64_t ceil_div(int64_t a, int64_t b) { return (a + b - 1) / b; }
+inline size_t align64(size_t n) { return (n + 63) & ~size_t(63); }
 
 // A growable 64-byte aligned per-thread buffer.
 struct Scratch {
-    float* p = nullptr;
+    uint8_t* p = nullptr;
     size_t n = 0;
     ~Scratch() { std::free(p); }
-    float* get(size_t need) {
+    uint8_t* get(size_t need) {
         if (need > n) {
             std::free(p);
             p = nullptr;
             n = 0;
-            const size_t bytes = (need * sizeof(float) + 63) & ~size_t(63);
-            p = static_cast<float*>(std::aligned_alloc(64, bytes));
+            p = static_cast<uint8_t*>(std::aligned_alloc(64, align64(need)));
             if (!p) throw std::bad_alloc();
             n = need;
         }
@@ -60,17 +66,6 @@ struct Scratch {
     }
 };
 thread_local Scratch t_scratch;
-
-bool supported_type(GGMLType t) {
-    switch (t) {
-        case GGMLType::F32:
-        case GGMLType::F16:
-        case GGMLType::BF16:
-        case GGMLType::Q8_0:
-        case GGMLType::Q4_0: return true;
-        default: return false;
-    }
-}
 
 struct Range {
     int64_t b, e;
@@ -85,105 +80,215 @@ void run_tasks(ThreadPool* pool, int tasks, const std::function<void(int64_t, in
     pool->parallel_for(tasks, fn);
 }
 
-// ---- small M: dot products against weight rows read once (f32 in place, other types widened into scratch) ----
+// ---- weight panels: pre-packed, or packed per call into scratch ----
 
-size_t gemv_scratch_floats(int64_t K) { return size_t(kGemvMaxRows) * size_t(ceil_div(K, 16) * 16) + 64; }
+struct Panels {
+    int fmt;
+    const FormatKernels& k;
+    const F32Helpers& h;
+    const MatmulProblem& p;
+    const PackedWeights* packed;
+};
 
-void gemv(const F32Kernels& k, const MatmulProblem& p, int64_t n0, int64_t n1, float* scratch) {
-    const int64_t kpad = ceil_div(p.K, 16) * 16;
-    const bool wide = p.M <= k.dot_wide_rows;
-    const int gn = wide ? 8 : 4;
-    const int64_t gmx = wide ? std::max<int64_t>(1, k.dot_wide_rows) : k.dot_max_rows;
-    // Near-equal row groups of at most gmx rows (M = 10 runs as 5 + 5, keeping the accumulators busy).
-    const int64_t groups = ceil_div(p.M, gmx);
-    float out[kGemvMaxRows * 16];
-    for (int64_t nb = n0; nb < n1; nb += gn) {
-        const int g = int(std::min<int64_t>(gn, n1 - nb));
-        const float* rows[kGemvMaxRows];
-        for (int j = 0; j < g; ++j) {
-            const uint8_t* wr = p.w + size_t(nb + j) * p.w_stride;
-            if (p.type == GGMLType::F32) {
-                rows[j] = reinterpret_cast<const float*>(wr);
-            } else {
-                k.dequant(p.type, wr, 0, p.K, scratch + j * kpad);
-                rows[j] = scratch + j * kpad;
-            }
-        }
-        int64_t mb = 0;
-        for (int64_t gi = 0; gi < groups; ++gi) {
-            const int gm = int(ceil_div(p.M - mb, groups - gi));
-            for (int j0 = 0; j0 < g; j0 += (g == gn ? gn : 1)) {
-                const int w = g == gn ? gn : 1;
-                k.dot(gm, w, p.x + mb * p.ldx, p.ldx, rows + j0, p.K, out);
-                for (int m = 0; m < gm; ++m) {
-                    float* yr = p.y + (mb + m) * p.ldy + nb + j0;
-                    for (int n = 0; n < w; ++n)
-                        yr[n] = p.bias ? out[m * w + n] + p.bias[nb + j0 + n] : out[m * w + n];
-                }
-            }
-            mb += gm;
-        }
-    }
-}
-
-// ---- large M: GotoBLAS-style blocking over panels packed per call ----
-
-size_t gemm_scratch_floats(const F32Kernels& k) {
-    return size_t(k.kc) * size_t(k.nc)            // B block: nc / 16 panels of kc x 16
-           + size_t(kPanel) * size_t(k.kc)        // one panel's rows widened to f32
-           + size_t(k.mr) * size_t(k.kc)          // A block
-           + size_t(k.kc) + 64;                   // zero row
-}
-
-// Packs weight columns [nb0, nb1) x depth [k0, k0 + kc) into consecutive kc x 16 panels (zero past nb1).
-void pack_b(const F32Kernels& k, const MatmulProblem& p, int64_t nb0, int64_t nb1, int64_t k0, int kc, float* bp,
-            float* tmp, const float* zeros) {
+// f32 panels (from f32 / f16 rows) for columns [n0, n0 + 16 np) x depth [k0, k0 + kc), panel j at
+// dst + j * panel_stride bytes. tmp: 16 * kc floats; zeros: kc floats of 0.
+void pack_f32(const Panels& P, int64_t n0, int64_t np, int64_t k0, int kc, uint8_t* dst, size_t panel_stride,
+              float* tmp, const float* zeros) {
+    const MatmulProblem& p = P.p;
     const size_t seg_bytes = p.w_stride * size_t(kc) / size_t(p.K);  // bytes of one row's [k0, k0 + kc)
     const size_t seg_off = p.w_stride * size_t(k0) / size_t(p.K);
-    for (int64_t jb = nb0; jb < nb1; jb += kPanel) {
+    for (int64_t j = 0; j < np; ++j) {
+        const int64_t jb = n0 + j * kPanel;
         // Prefetch the next panel's row segments: short strided reads are too irregular for the hardware
         // prefetcher, and the weights usually come from L3 or DRAM.
-        for (int64_t n = jb + kPanel; n < jb + 2 * kPanel && n < nb1; ++n) {
+        for (int64_t n = jb + kPanel; n < jb + 2 * kPanel && n < p.N; ++n) {
             const char* s = reinterpret_cast<const char*>(p.w + size_t(n) * p.w_stride + seg_off);
             for (size_t b = 0; b < seg_bytes; b += 64) __builtin_prefetch(s + b);
         }
         const float* rows[kPanel];
-        for (int j = 0; j < kPanel; ++j) {
-            const int64_t n = jb + j;
-            if (n >= nb1) {
-                rows[j] = zeros;
+        for (int r = 0; r < kPanel; ++r) {
+            const int64_t n = jb + r;
+            if (n >= p.N) {
+                rows[r] = zeros;
             } else {
                 // f32 rows are copied too: transposing straight from W reads 16 rows a (often 4 KiB-multiple)
                 // stride apart, which thrashes L1 sets.
-                k.dequant(p.type, p.w + size_t(n) * p.w_stride, k0, kc, tmp + j * k.kc);
-                rows[j] = tmp + j * k.kc;
+                P.h.dequant(p.type, p.w + size_t(n) * p.w_stride, k0, kc, tmp + size_t(r) * kc);
+                rows[r] = tmp + size_t(r) * kc;
             }
         }
-        k.transpose_panel(rows, kc, bp + ((jb - nb0) / kPanel) * int64_t(kc) * kPanel);
+        P.h.transpose_panel(rows, kc, reinterpret_cast<float*>(dst + size_t(j) * panel_stride));
     }
 }
 
-void gemm(const F32Kernels& k, const MatmulProblem& p, int64_t m0, int64_t m1, int64_t n0, int64_t n1,
-          float* scratch) {
-    float* bp = scratch;
-    float* tmp = bp + size_t(k.kc) * k.nc;
-    float* ap = tmp + size_t(kPanel) * k.kc;
-    float* zeros = ap + size_t(k.mr) * k.kc;
+// bf16 pair panels for columns [n0, n0 + 16 np) x an even depth [k0, k0 + kc): a pair (k, k + 1) is 4 adjacent
+// bytes of a row, so the panel is the f32 transpose of the rows read as 32-bit pairs, then subnormals flushed.
+void pack_bf16(const Panels& P, int64_t n0, int64_t np, int64_t k0, int kc, uint8_t* dst, size_t panel_stride,
+               float* tmp, const float* zeros) {
+    const MatmulProblem& p = P.p;
+    const int pairs = kc / 2;
+    for (int64_t j = 0; j < np; ++j) {
+        const float* rows[kPanel];
+        for (int r = 0; r < kPanel; ++r) {
+            const int64_t n = n0 + j * kPanel + r;
+            if (n >= p.N) {
+                rows[r] = zeros;
+            } else {
+                std::memcpy(tmp + size_t(r) * pairs, p.w + size_t(n) * p.w_stride + 2 * size_t(k0), size_t(kc) * 2);
+                rows[r] = tmp + size_t(r) * pairs;
+            }
+        }
+        uint32_t* out = reinterpret_cast<uint32_t*>(dst + size_t(j) * panel_stride);
+        P.h.transpose_panel(rows, pairs, reinterpret_cast<float*>(out));
+        for (int i = 0; i < pairs * kPanel; ++i) {  // subnormal halves to +-0, as kern::pack_panels does
+            const uint32_t v = out[i];
+            const uint32_t lo = (v & 0x7F80u) == 0 ? v & 0x8000u : v & 0xFFFFu;
+            const uint32_t hi = (v & 0x7F800000u) == 0 ? v & 0x80000000u : v & 0xFFFF0000u;
+            out[i] = lo | hi;
+        }
+    }
+}
+
+// Packs columns [n0, n0 + 16 np) x [k0, k0 + kc) into panels depth `depth` apart (depth = kc for a K block,
+// = K for whole panels).
+void pack_block(const Panels& P, int64_t n0, int64_t np, int64_t k0, int64_t kc, int64_t depth, uint8_t* dst,
+                float* tmp, const float* zeros, int kc_max) {
+    const size_t stride = kern::panel_bytes(P.fmt, depth);
+    if (P.fmt == int(ComputeFormat::F32) || P.fmt == int(ComputeFormat::BF16)) {
+        for (int64_t kk = k0; kk < k0 + kc; kk += kc_max) {
+            const int c = int(std::min<int64_t>(kc_max, k0 + kc - kk));
+            uint8_t* d = dst + kern::panel_offset(P.fmt, kk - k0);
+            if (P.fmt == int(ComputeFormat::F32)) {
+                pack_f32(P, n0, np, kk, c, d, stride, tmp, zeros);
+            } else if (c % 2 == 0) {
+                pack_bf16(P, n0, np, kk, c, d, stride, tmp, zeros);
+            } else {  // the odd tail of an odd K: the portable packer, one panel at a time
+                for (int64_t j = 0; j < np; ++j)
+                    kern::pack_panels(P.p.type, P.p.w, P.p.w_stride, P.p.N, n0 + j * kPanel, 1, kk, c,
+                                      d + size_t(j) * stride);
+            }
+        }
+    } else {
+        // pack_panels lays panels out at panel_bytes(kc) apart: depth must equal kc here.
+        kern::pack_panels(P.p.type, P.p.w, P.p.w_stride, P.p.N, n0, np, k0, kc, dst);
+    }
+}
+
+size_t f32_tmp_bytes(const FormatKernels& k) { return (size_t(kPanel) * k.kc + k.kc) * sizeof(float); }
+size_t a_block_bytes(const FormatKernels& k) {
+    return align64(size_t(k.mr) * size_t(ceil_div(k.kc, 32)) * size_t(k.a_bytes_per_32));
+}
+
+// Small M: every row block's activations prepared once for all of K; then per tile of nr columns (its panels
+// packed once per call unless pre-packed), K blocks in order, all row blocks. Weight bytes are read once.
+size_t small_m_scratch(const Panels& P, int64_t M) {
+    const FormatKernels& k = P.k;
+    const int64_t rbs = ceil_div(M, k.mr), kbs = ceil_div(P.p.K, k.kc);
+    size_t s = size_t(rbs * kbs) * a_block_bytes(k) + f32_tmp_bytes(k);
+    if (!P.packed) s += align64(kern::panel_bytes(P.fmt, P.p.K)) * size_t(k.nr / kPanel);
+    return s + 64;
+}
+
+void small_m(const Panels& P, int64_t n0, int64_t n1, uint8_t* scratch) {
+    const FormatKernels& k = P.k;
+    const MatmulProblem& p = P.p;
+    const int64_t rbs = ceil_div(p.M, k.mr), kbs = ceil_div(p.K, k.kc);
+    const size_t ab = a_block_bytes(k);
+    uint8_t* abuf = scratch;
+    float* tmp = reinterpret_cast<float*>(abuf + size_t(rbs * kbs) * ab);
+    float* zeros = tmp + size_t(kPanel) * k.kc;
+    uint8_t* bbuf = reinterpret_cast<uint8_t*>(zeros) + align64(size_t(k.kc) * sizeof(float));
     std::memset(zeros, 0, sizeof(float) * size_t(k.kc));
+    // Near-equal row blocks (M = 10 with mr = 6 runs as 5 + 5).
+    int64_t row0[kSmallMRowBlocks + 1];
+    for (int64_t r = 0; r <= rbs; ++r) row0[r] = p.M * r / rbs;
+    for (int64_t r = 0; r < rbs; ++r)
+        for (int64_t kb = 0; kb < kbs; ++kb) {
+            const int64_t k0 = kb * k.kc;
+            k.prep_a(int(row0[r + 1] - row0[r]), p.x + row0[r] * p.ldx + k0, p.ldx,
+                     int(std::min<int64_t>(k.kc, p.K - k0)), abuf + size_t(r * kbs + kb) * ab);
+        }
+    const size_t full = kern::panel_bytes(P.fmt, p.K);
+    const size_t stride = P.packed ? P.packed->panel_bytes() : full;
+    for (int64_t jb = n0; jb < n1; jb += k.nr) {
+        const int nv = int(std::min<int64_t>(k.nr, n1 - jb));
+        const uint8_t* b;
+        if (P.packed) {
+            b = P.packed->data() + size_t(jb / kPanel) * stride;
+        } else {
+            pack_block(P, jb, ceil_div(nv, kPanel), 0, p.K, p.K, bbuf, tmp, zeros, k.kc);
+            b = bbuf;
+        }
+        for (int64_t kb = 0; kb < kbs; ++kb) {
+            const int64_t k0 = kb * k.kc;
+            const int kc = int(std::min<int64_t>(k.kc, p.K - k0));
+            const bool last = k0 + kc == p.K;
+            for (int64_t r = 0; r < rbs; ++r)
+                k.ukernel(int(row0[r + 1] - row0[r]), kc, abuf + size_t(r * kbs + kb) * ab,
+                          b + kern::panel_offset(P.fmt, k0), stride, p.y + row0[r] * p.ldy + jb, p.ldy, nv, kb > 0,
+                          last && p.bias ? p.bias + jb : nullptr);
+        }
+    }
+}
+
+// Large M: GotoBLAS-style blocking; an NC x KC block of panels (packed per call unless pre-packed) is reused
+// across all MR-row blocks of the task. When the task spans several NC blocks, every (row block, K block) of its
+// activations is prepared once up front (int8 quantisation or bf16 rounding costs as much as a few columns of
+// products), else per block as it is used.
+size_t gemm_scratch(const Panels& P, int64_t task_rows, int64_t task_cols) {
+    const FormatKernels& k = P.k;
+    size_t s = a_block_bytes(k) + f32_tmp_bytes(k);
+    if (task_cols > k.nc) s += size_t(ceil_div(task_rows, k.mr) * ceil_div(P.p.K, k.kc)) * a_block_bytes(k);
+    if (!P.packed) s += align64(kern::panel_bytes(P.fmt, k.kc)) * size_t(k.nc / kPanel);
+    return s + 64;
+}
+
+void gemm(const Panels& P, int64_t m0, int64_t m1, int64_t n0, int64_t n1, uint8_t* scratch) {
+    const FormatKernels& k = P.k;
+    const MatmulProblem& p = P.p;
+    const size_t ab = a_block_bytes(k);
+    const int64_t kbs = ceil_div(p.K, k.kc);
+    const bool hoist = n1 - n0 > k.nc;
+    uint8_t* ap = scratch;
+    uint8_t* abig = ap + ab;  // hoisted: block (row block r, K block kb) at abig + (r * kbs + kb) * ab
+    float* tmp = reinterpret_cast<float*>(abig + (hoist ? size_t(ceil_div(m1 - m0, k.mr) * kbs) * ab : 0));
+    float* zeros = tmp + size_t(kPanel) * k.kc;
+    uint8_t* bbuf = reinterpret_cast<uint8_t*>(zeros) + align64(size_t(k.kc) * sizeof(float));
+    std::memset(zeros, 0, sizeof(float) * size_t(k.kc));
+    if (hoist)
+        for (int64_t mb = m0; mb < m1; mb += k.mr)
+            for (int64_t kb = 0; kb < kbs; ++kb)
+                k.prep_a(int(std::min<int64_t>(k.mr, m1 - mb)), p.x + mb * p.ldx + kb * k.kc, p.ldx,
+                         int(std::min<int64_t>(k.kc, p.K - kb * k.kc)),
+                         abig + size_t(((mb - m0) / k.mr) * kbs + kb) * ab);
     for (int64_t nc0 = n0; nc0 < n1; nc0 += k.nc) {
         const int64_t nc1 = std::min<int64_t>(nc0 + k.nc, n1);
         for (int64_t k0 = 0; k0 < p.K; k0 += k.kc) {
             const int kc = int(std::min<int64_t>(k.kc, p.K - k0));
             const bool accumulate = k0 > 0, last = k0 + kc == p.K;
-            pack_b(k, p, nc0, nc1, k0, kc, bp, tmp, zeros);
+            const uint8_t* b;
+            size_t stride;
+            if (P.packed) {
+                stride = P.packed->panel_bytes();
+                b = P.packed->data() + size_t(nc0 / kPanel) * stride + kern::panel_offset(P.fmt, k0);
+            } else {
+                stride = kern::panel_bytes(P.fmt, kc);
+                pack_block(P, nc0, ceil_div(nc1 - nc0, kPanel), k0, kc, kc, bbuf, tmp, zeros, k.kc);
+                b = bbuf;
+            }
             for (int64_t mb = m0; mb < m1; mb += k.mr) {
                 const int rows = int(std::min<int64_t>(k.mr, m1 - mb));
-                k.pack_a(rows, p.x + mb * p.ldx + k0, p.ldx, kc, ap);
+                const uint8_t* a;
+                if (hoist) {
+                    a = abig + size_t(((mb - m0) / k.mr) * kbs + k0 / k.kc) * ab;
+                } else {
+                    k.prep_a(rows, p.x + mb * p.ldx + k0, p.ldx, kc, ap);
+                    a = ap;
+                }
                 for (int64_t jb = nc0; jb < nc1; jb += k.nr) {
                     const int nv = int(std::min<int64_t>(k.nr, nc1 - jb));
-                    const float* bias = (last && p.bias) ? p.bias + jb : nullptr;
-                    k.ukernel(rows, kc, ap, bp + ((jb - nc0) / kPanel) * int64_t(kc) * kPanel,
-                              size_t(kc) * kPanel, p.y + mb * p.ldy + jb, p.ldy, nv, accumulate, bias);
+                    k.ukernel(rows, kc, a, b + size_t((jb - nc0) / kPanel) * stride, stride, p.y + mb * p.ldy + jb,
+                              p.ldy, nv, accumulate, last && p.bias ? p.bias + jb : nullptr);
                 }
             }
         }
@@ -196,45 +301,50 @@ void matmul(const float* x, int64_t M, int64_t ldx, const WeightRef& W, const fl
             ThreadPool* pool) {
     const int64_t N = W.rows, K = W.cols;
     if (M < 0 || N < 0 || K < 0) fail("matmul: negative shape M=", M, " N=", N, " K=", K);
-    if (!supported_type(W.type))
-        fail("matmul: weight type ", ggml_type_name(W.type), " (id ", uint32_t(W.type), ") is not supported");
-    const size_t stride = ggml_row_size(W.type, K);  // throws when K is not a multiple of the block size
+    const ComputeFormat fmt = compute_format(W.type);  // throws for unsupported types
+    const size_t stride = ggml_row_size(W.type, K);    // throws when K is not a multiple of the block size
+    if (W.packed && (W.packed->type() != W.type || W.packed->rows() != N || W.packed->cols() != K))
+        fail("matmul: pre-packed panels (", ggml_type_name(W.packed->type()), " ", W.packed->rows(), " x ",
+             W.packed->cols(), ") do not match the weight (", ggml_type_name(W.type), " ", N, " x ", K, ")");
     if (M == 0 || N == 0) return;
     if (ldx < K) fail("matmul: ldx=", ldx, " is less than K=", K);
     if (ldy < N) fail("matmul: ldy=", ldy, " is less than N=", N);
-    if (!y || (K > 0 && (!x || !W.data))) fail("matmul: null x, W.data or y");
+    if (!y || (K > 0 && (!x || (!W.data && !W.packed)))) fail("matmul: null x, W.data or y");
     if (K == 0) {
         for (int64_t m = 0; m < M; ++m)
             for (int64_t n = 0; n < N; ++n) y[m * ldy + n] = bias ? bias[n] : 0.0f;
         return;
     }
 
-    const F32Kernels& ks = kernels_for(active_isa()).f32;
+    const IsaKernels& isa = kernels_for(active_isa());
     const MatmulProblem p{x, M, ldx, W.type, static_cast<const uint8_t*>(W.data), stride, N, K, bias, y, ldy};
 
     int T = pool ? pool->size() : 1;
     const double macs = double(M) * double(N) * double(K);
     if (macs < kMinMacsPerThread * T) T = std::max(1, int(macs / kMinMacsPerThread));
 
-    if (use_gemv(M, K)) {
-        // Columns in groups of kGemvMaxRows, contiguous ranges per task.
-        const int64_t units = ceil_div(N, kGemvMaxRows);
+    const FormatKernels& k = *isa.fmt[int(fmt)];
+    const Panels P{int(fmt), k, *isa.f32, p, W.packed};
+    const int64_t panels = ceil_div(N, kPanel), mblocks = ceil_div(M, k.mr);
+
+    if (mblocks <= kSmallMRowBlocks) {
+        // Small M: tasks take contiguous ranges of nr-column tiles.
+        const int64_t units = ceil_div(N, k.nr);
         const int tasks = int(std::min<int64_t>(T, units));
-        const size_t need = gemv_scratch_floats(K);
+        const size_t need = small_m_scratch(P, M);
         run_tasks(pool, tasks, [&](int64_t tb, int64_t te, int) {
-            float* scratch = t_scratch.get(need);
+            uint8_t* scratch = t_scratch.get(need);
             for (int64_t t = tb; t < te; ++t) {
                 const Range r = split(units, tasks, int(t));
-                const int64_t n0 = r.b * kGemvMaxRows, n1 = std::min(N, r.e * kGemvMaxRows);
-                if (n0 < n1) gemv(ks, p, n0, n1, scratch);
+                const int64_t n0 = r.b * k.nr, n1 = std::min(N, r.e * k.nr);
+                if (n0 < n1) small_m(P, n0, n1, scratch);
             }
         });
         return;
     }
 
     // GEMM: a grid of nch x mch tiles (in 16-column panels x MR row blocks), chosen to minimise the largest task's
-    // cost (its multiply-adds plus the weight packing every task does for its columns).
-    const int64_t panels = ceil_div(N, kPanel), mblocks = ceil_div(M, ks.mr);
+    // cost (its multiply-adds plus the weight reading / packing every task does for its columns).
     int nch = 1, mch = 1;
     if (T > 1) {
         double best = -1;
@@ -242,7 +352,7 @@ void matmul(const float* x, int64_t M, int64_t ldx, const WeightRef& W, const fl
         for (int a = 1; a <= T && a <= panels; ++a)
             for (int b = 1; a * b <= T && b <= mblocks; ++b) {
                 const double cols = double(ceil_div(panels, a)) * kPanel;
-                const double rows = double(ceil_div(mblocks, b)) * ks.mr;
+                const double rows = double(ceil_div(mblocks, b)) * k.mr;
                 const double cost = cols * (rows + pack_rows);
                 if (best < 0 || cost < best * 0.999) {
                     best = cost;
@@ -252,17 +362,54 @@ void matmul(const float* x, int64_t M, int64_t ldx, const WeightRef& W, const fl
             }
     }
     const int tasks = nch * mch;
-    const size_t need = gemm_scratch_floats(ks);
+    const size_t need = gemm_scratch(P, ceil_div(mblocks, mch) * k.mr, ceil_div(panels, nch) * kPanel);
     run_tasks(pool, tasks, [&](int64_t tb, int64_t te, int) {
-        float* scratch = t_scratch.get(need);
+        uint8_t* scratch = t_scratch.get(need);
         for (int64_t t = tb; t < te; ++t) {
             const Range rn = split(panels, nch, int(t / mch));
             const Range rm = split(mblocks, mch, int(t % mch));
             const int64_t n0 = rn.b * kPanel, n1 = std::min(N, rn.e * kPanel);
-            const int64_t m0 = rm.b * ks.mr, m1 = std::min(M, rm.e * ks.mr);
-            if (n0 < n1 && m0 < m1) gemm(ks, p, m0, m1, n0, n1, scratch);
+            const int64_t m0 = rm.b * k.mr, m1 = std::min(M, rm.e * k.mr);
+            if (n0 < n1 && m0 < m1) gemm(P, m0, m1, n0, n1, scratch);
         }
     });
+}
+
+std::unique_ptr<PackedWeights> pack_weights(const WeightRef& w, ThreadPool* pool) {
+    const ComputeFormat fmt = compute_format(w.type);
+    if (w.type == GGMLType::F16) return nullptr;  // widened per call (f32 panels would double its memory)
+    const int64_t N = w.rows, K = w.cols;
+    if (N <= 0 || K <= 0) fail("pack_weights: empty matrix ", N, " x ", K);
+    if (!w.data) fail("pack_weights: null data");
+    const size_t stride = ggml_row_size(w.type, K);
+    std::unique_ptr<PackedWeights> out(new PackedWeights());
+    out->type_ = w.type;
+    out->rows_ = N;
+    out->cols_ = K;
+    out->panel_bytes_ = kern::panel_bytes(int(fmt), K);  // a multiple of 64
+    const int64_t np = ceil_div(N, kPanel);
+    out->bytes_ = out->panel_bytes_ * size_t(np);
+    out->data_ = kern::alloc_panels(out->bytes_);
+    if (!out->data_) throw std::bad_alloc();
+
+    const IsaKernels& isa = kernels_for(active_isa());
+    const FormatKernels& k = *isa.fmt[int(fmt)];
+    const MatmulProblem p{nullptr, 0, 0, w.type, static_cast<const uint8_t*>(w.data), stride, N, K, nullptr, nullptr, 0};
+    const Panels P{int(fmt), k, *isa.f32, p, nullptr};
+    const int tasks = int(std::min<int64_t>(pool ? pool->size() : 1, np));
+    const size_t need = f32_tmp_bytes(k) + 64;
+    run_tasks(pool, tasks, [&](int64_t tb, int64_t te, int) {
+        float* tmp = reinterpret_cast<float*>(t_scratch.get(need));
+        float* zeros = tmp + size_t(kPanel) * k.kc;
+        std::memset(zeros, 0, sizeof(float) * size_t(k.kc));
+        for (int64_t t = tb; t < te; ++t) {
+            const Range r = split(np, tasks, int(t));
+            if (r.b < r.e)
+                pack_block(P, r.b * kPanel, r.e - r.b, 0, K, K, out->data_ + size_t(r.b) * out->panel_bytes_, tmp,
+                           zeros, k.kc);
+        }
+    });
+    return out;
 }
 
 }  // namespace tp

@@ -5,8 +5,6 @@
 // GEMM micro-kernel: a 12 x 32 register tile (24 zmm accumulators) over two adjacent 16-column panels, k in order
 // with one FMA per (element, k): y[m,n] = fma chain over k = 0..K-1 (continued through y between K blocks), then
 // + bias.
-// Small M: dot-product form: 16 lane partial sums per element (lane l takes k = l mod 16), FMA in k order, then a
-// fixed horizontal reduction.
 // GCC 12 reports its own intrinsics' `__Y = __Y` placeholders as maybe-uninitialized (GCC bug 105593).
 #pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
 #pragma GCC diagnostic ignored "-Wuninitialized"
@@ -127,7 +125,8 @@ void transpose_panel(const float* const* rows, int kc, float* dst) {
 }
 
 // ap[k * R + i] = x[i * ldx + k], i < R, k < kc.
-void pack_a(int R, const float* x, int64_t ldx, int kc, float* ap) {
+void pack_a(int R, const float* x, int64_t ldx, int kc, void* out) {
+    float* ap = static_cast<float*>(out);
     int i0 = 0;
     for (; i0 + 8 <= R; i0 += 8) {
         const float* rows[8];
@@ -187,8 +186,11 @@ void ukernel(int kc, const float* ap, const float* bp, size_t panel_stride, floa
     }
 }
 
-void ukernel_rows(int rows, int kc, const float* ap, const float* bp, size_t panel_stride, float* c, int64_t ldc,
-                  int nv, bool accumulate, const float* bias) {
+void ukernel_rows(int rows, int kc, const void* a, const uint8_t* b, size_t panel_stride_bytes, float* c,
+                  int64_t ldc, int nv, bool accumulate, const float* bias) {
+    const float* ap = static_cast<const float*>(a);
+    const float* bp = reinterpret_cast<const float*>(b);
+    const size_t panel_stride = panel_stride_bytes / sizeof(float);
     if (nv > kPanel) {
         switch (rows) {
 #define TP_ROWS(r) \
@@ -210,69 +212,13 @@ void ukernel_rows(int rows, int kc, const float* ap, const float* bp, size_t pan
     }
 }
 
-// ---- small M ----
-
-// out[m * GN + n] = dot(x row m, w row n) for m < GM, n < GN (16-lane partial sums, fixed reduction).
-template <int GM, int GN>
-void dot_tile(const float* x, int64_t ldx, const float* const* w, int64_t K, float* out) {
-    __m512 acc[GM][GN];
-    for (int m = 0; m < GM; ++m)
-        for (int n = 0; n < GN; ++n) acc[m][n] = _mm512_setzero_ps();
-    int64_t k = 0;
-    for (; k + 16 <= K; k += 16) {
-        __m512 wv[GN];
-        for (int n = 0; n < GN; ++n) wv[n] = _mm512_loadu_ps(w[n] + k);
-        for (int m = 0; m < GM; ++m) {
-            const __m512 xv = _mm512_loadu_ps(x + m * ldx + k);
-            for (int n = 0; n < GN; ++n) acc[m][n] = _mm512_fmadd_ps(xv, wv[n], acc[m][n]);
-        }
-    }
-    if (k < K) {
-        const __mmask16 mk = tail_mask(K - k);
-        __m512 wv[GN];
-        for (int n = 0; n < GN; ++n) wv[n] = _mm512_maskz_loadu_ps(mk, w[n] + k);
-        for (int m = 0; m < GM; ++m) {
-            const __m512 xv = _mm512_maskz_loadu_ps(mk, x + m * ldx + k);
-            for (int n = 0; n < GN; ++n) acc[m][n] = _mm512_fmadd_ps(xv, wv[n], acc[m][n]);
-        }
-    }
-    for (int m = 0; m < GM; ++m)
-        for (int n = 0; n < GN; ++n) {
-            // Fixed tree: 16 -> 8 -> 4 -> 2 -> 1.
-            const __m512 v = acc[m][n];
-            const __m256 a8 = _mm256_add_ps(_mm512_castps512_ps256(v),
-                                            _mm256_castpd_ps(_mm512_extractf64x4_pd(_mm512_castps_pd(v), 1)));
-            const __m128 a4 = _mm_add_ps(_mm256_castps256_ps128(a8), _mm256_extractf128_ps(a8, 1));
-            const __m128 a2 = _mm_add_ps(a4, _mm_movehl_ps(a4, a4));
-            const __m128 a1 = _mm_add_ss(a2, _mm_shuffle_ps(a2, a2, 1));
-            out[m * GN + n] = _mm_cvtss_f32(a1);
-        }
-}
-
-template <int GN>
-void dot_gn(int gm, const float* x, int64_t ldx, const float* const* w, int64_t K, float* out) {
-    switch (gm) {
-        case 6: dot_tile<6, GN>(x, ldx, w, K, out); break;
-        case 5: dot_tile<5, GN>(x, ldx, w, K, out); break;
-        case 4: dot_tile<4, GN>(x, ldx, w, K, out); break;
-        case 3: dot_tile<3, GN>(x, ldx, w, K, out); break;
-        case 2: dot_tile<2, GN>(x, ldx, w, K, out); break;
-        default: dot_tile<1, GN>(x, ldx, w, K, out); break;
-    }
-}
-
-void dot(int gm, int gn, const float* x, int64_t ldx, const float* const* w, int64_t K, float* out) {
-    if (gn == 8) dot_gn<8>(gm, x, ldx, w, K, out);
-    else if (gn == 4) dot_gn<4>(gm, x, ldx, w, K, out);
-    else dot_gn<1>(gm, x, ldx, w, K, out);
-}
-
 }  // namespace
 
+extern const FormatKernels kAvx512F32 = {MR, NR, KC, NC, 128, &pack_a, &ukernel_rows};
+extern const F32Helpers kAvx512F32Helpers = {&dequant_segment, &transpose_panel};
+// BF16 and int8 without VNNI / AVX512_BF16: the AVX2 kernels (bitwise the same results).
 extern const IsaKernels kKernelsAvx512 = {
-    "avx512",
-    {MR, NR, KC, NC, &dequant_segment, &transpose_panel, &pack_a, &ukernel_rows, &dot, 6, 2},
-};
+    "avx512", {&kAvx512F32, &kAvx2Bf16, &kAvx2Q8, &kAvx2Q4}, &kAvx512F32Helpers};
 
 }  // namespace kern
 }  // namespace tp

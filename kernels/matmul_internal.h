@@ -1,9 +1,9 @@
 // Internal interface between the one matmul driver (kernels/matmul.cpp, baseline ISA) and the per-ISA kernel files
 // (kernels/matmul_<isa>.cpp, compiled with their own -m flags). The driver owns every loop: argument checks, path
 // choice, the split over threads, the cache blocking (NC x KC blocks of weight panels, MR-row blocks of activations),
-// per-thread scratch. An ISA file provides only what needs its instructions: micro-kernels, packing and
-// dequantisation, gathered in one constant table per ISA. A new ISA or weight format is one table entry and its
-// functions.
+// per-thread scratch. An ISA file provides only what needs its instructions: micro-kernels, activation preparation
+// (packing, bf16 rounding, int8 quantisation) and dequantisation, gathered in one constant table per ISA. A new ISA
+// or weight format is one table entry and its functions.
 //
 // This header must stay free of inline functions and templates: the ISA files include it, and an inline function
 // compiled there with AVX-512 enabled could be the copy the linker keeps for the whole program. For the same reason
@@ -17,11 +17,44 @@
 namespace tp {
 namespace kern {
 
-// Weight panels: kPanel output columns, k-major inside (panel[k * kPanel + j] = W[n0 + j, k]), zero past the last
-// column. Every ISA reads the same layout; a micro-kernel covers one or two adjacent panels.
+// ---- weight panels (kernels/pack.cpp; docs/gguf-layout.md "Kernel panel layout") ----
+// A panel holds kPanel output columns; columns past N are zero. Every ISA reads the same layout; a micro-kernel
+// covers one or two adjacent panels (the second at +panel_stride bytes). Offsets inside a panel:
+//  F32:  k-major, 64 bytes per k: float [k][16].
+//  BF16: 64 bytes per k pair p: uint32 [p][16], low half bf16 of k = 2p, high half k = 2p + 1 (K padded to even).
+//  Q8:   records of two 32-blocks (the last record of an odd count holds one): 64 bytes of f16 scales
+//        (d[block 0][16], d[block 1][16]) then 512 bytes per block: uint8 [group g < 8][16][4] = q + 128 of
+//        k = 4 g .. 4 g + 3.
+//  Q4:   the same records with 256 bytes per block: byte [pair j < 4][16][4] holds group 2 j in its low nibble and
+//        group 2 j + 1 in its high nibble, each the unsigned nibble q (weight = d * (q - 8)).
 constexpr int kPanel = 16;
+constexpr int kQ8BlockData = 512;  // bytes of one 32-block of one panel
+constexpr int kQ4BlockData = 256;
+constexpr int kQRecordHeader = 64;   // f16 scales of two blocks, 16 columns each
+constexpr int kQ8Record = kQRecordHeader + 2 * kQ8BlockData;  // 1088
+constexpr int kQ4Record = kQRecordHeader + 2 * kQ4BlockData;  // 576
 
-// One y = x W^T (+ bias) problem; see tp::matmul.
+// Bytes of one panel over depth kc (kc even for BF16, a multiple of 64 for Q8 / Q4 unless it reaches K), and the
+// byte offset of depth k0 inside a panel (k0 a multiple of the kernels' KC).
+size_t panel_bytes(int fmt, int64_t kc);
+size_t panel_offset(int fmt, int64_t k0);
+
+// Packs columns [n0, n0 + 16 * panels) x depth [k0, k0 + kc) of a row-major weight matrix of type t (row stride
+// w_stride) into consecutive panels of depth kc; columns >= N are zero. For BF16 and int8 types; f32 packing uses
+// the ISA's transpose (F32Kernels).
+void pack_panels(GGMLType t, const uint8_t* w, size_t w_stride, int64_t N, int64_t n0, int64_t panels, int64_t k0,
+                 int64_t kc, uint8_t* dst);
+// Memory for PackedWeights (64-byte aligned, huge pages when large; freed with std::free). Null when out of memory.
+uint8_t* alloc_panels(size_t bytes);
+
+// ---- activations ----
+// Prepared activation layouts (per row block of `rows` <= mr rows, depth kc, written by prep_a):
+//  F32:          float [k][rows].
+//  BF16 native:  uint32 [p][rows], the bf16 pair (k = 2p low half, 2p + 1 high half) of each row.
+//  BF16 emulated: float [p][rows][2], the same values widened.
+//  int8 (Q8, Q4): per 32-block: int32 corr[rows] (= -offset * sum q, offset 128 for Q8, 8 for Q4), float d[rows],
+//                then int8 [group < 8][rows][4] (VNNI, scalar) or int16 [group < 8][rows][4] (AVX2).
+
 struct MatmulProblem {
     const float* x;
     int64_t M, ldx;
@@ -34,41 +67,62 @@ struct MatmulProblem {
     int64_t ldy;
 };
 
-// f32 arithmetic (weights of any type widened to f32). Every element's result is a fixed function of its x row, its
-// W row and K within one path (a fixed k order in a fixed code path per ISA), so the tile and thread split chosen by
-// the driver never changes a bit.
-struct F32Kernels {
-    // GEMM blocking: micro-tile mr rows x nr columns (nr = kPanel or 2 kPanel), K block kc, N block nc (a multiple
-    // of nr).
+// One compute format on one ISA. Every element's result is a fixed function of its x row, its W row and K (a fixed
+// k order in a fixed code path), so the tile and thread split chosen by the driver never changes a bit.
+struct FormatKernels {
+    // Blocking: micro-tile mr rows x nr columns (nr = kPanel or 2 kPanel), K block kc, N block nc (a multiple of
+    // nr). kc: a multiple of 64 (so int8 blocks pair up in records).
     int mr, nr, kc, nc;
+    // Bytes of prepared activations per row and 32 k (headers included): f32 128, bf16 native 64, emulated 128,
+    // int8 40 (int16: 72).
+    int a_bytes_per_32;
+    // x rows [0, rows) x [0, kc) (x already offset to k0) -> ap (this kernel's layout above).
+    void (*prep_a)(int rows, const float* x, int64_t ldx, int kc, void* ap);
+    // c[i, j] (i < rows <= mr, j < nv <= nr) = (accumulate ? c : 0) + the format's product over depth kc of the row
+    // block's prepared activations ap with the panel(s) at bp (columns 16..31, read only when nv > 16, at
+    // bp + panel_stride), then + bias[j] when bias is given.
+    void (*ukernel)(int rows, int kc, const void* ap, const uint8_t* bp, size_t panel_stride, float* c, int64_t ldc,
+                    int nv, bool accumulate, const float* bias);
+};
+
+// f32 helpers: packing f32 / f16 weight rows into f32 panels.
+struct F32Helpers {
     // Widens elements [k0, k0 + len) of one weight row to f32 (block types: k0, len multiples of 32).
     void (*dequant)(GGMLType t, const uint8_t* row, int64_t k0, int64_t len, float* dst);
     // dst[k * kPanel + j] = rows[j][k] for j < kPanel, k < kc.
     void (*transpose_panel)(const float* const* rows, int kc, float* dst);
-    // ap[k * rows + i] = x[i * ldx + k] for i < rows <= mr, k < kc.
-    void (*pack_a)(int rows, const float* x, int64_t ldx, int kc, float* ap);
-    // c[i, j] (i < rows <= mr, j < nv <= nr) = (accumulate ? c : 0) + sum_k ap[k * rows + i] * B[k, j], one
-    // multiply-add per k in k order, then + bias[j] when bias is given. B columns 0..15 are the panel at bp, 16..31
-    // (read only when nv > 16) the one at bp + panel_stride floats.
-    void (*ukernel)(int rows, int kc, const float* ap, const float* bp, size_t panel_stride, float* c, int64_t ldc,
-                    int nv, bool accumulate, const float* bias);
-    // Small-M dot products: out[m * gn + n] = dot(x row m, w[n]) over K, for m < gm <= dot_max_rows, gn in
-    // {1, 4, 8}, with the ISA's fixed lane split and horizontal reduction.
-    void (*dot)(int gm, int gn, const float* x, int64_t ldx, const float* const* w, int64_t K, float* out);
-    int dot_max_rows;   // gm limit when gn = 4
-    int dot_wide_rows;  // M up to which gn = 8 is used (with gm <= this)
 };
 
+// Pointers (addresses of constants are constant expressions), so every table is constant-initialised.
 struct IsaKernels {
     const char* name;
-    F32Kernels f32;
+    const FormatKernels* fmt[4];  // by ComputeFormat: F32, BF16, Q8, Q4
+    const F32Helpers* f32;
 };
 
 // Defined in the ISA files as constant-initialised data (no code runs to create them), so naming them is safe on
-// any CPU; their functions are called only when the dispatcher selected that ISA.
+// any CPU; their functions are called only when the dispatcher selected that ISA. Levels without a kernel of their
+// own for a format reuse a lower level's functions (e.g. AVX-512 without VNNI uses the AVX2 int8 kernels).
 extern const IsaKernels kKernelsScalar;
 extern const IsaKernels kKernelsAvx2;
 extern const IsaKernels kKernelsAvx512;
+extern const IsaKernels kKernelsAvx512Vnni;
+extern const IsaKernels kKernelsAvx512Bf16;
+
+// Building blocks the ISA tables share (defined in the lower-level files).
+extern const FormatKernels kScalarF32, kScalarBf16, kScalarQ8, kScalarQ4;
+extern const FormatKernels kAvx2F32, kAvx2Bf16, kAvx2Q8, kAvx2Q4;
+extern const FormatKernels kAvx512F32;
+extern const FormatKernels kAvx512Bf16;
+extern const FormatKernels kAvx512VnniQ8, kAvx512VnniQ4;
+extern const F32Helpers kScalarF32Helpers, kAvx2F32Helpers, kAvx512F32Helpers;
+
 
 }  // namespace kern
+
+// The references of kernels/kernels.h (defined in kernels/pack.cpp), declared here too so that ISA files need not
+// include the public header.
+uint16_t round_bf16(float x);
+int quantize_act_block(const float* x, int8_t* q, float* d);
+
 }  // namespace tp

@@ -61,11 +61,10 @@ const SelectorKernels kSelectorKernelsScalar = {"scalar", dot_f64_scalar, weight
 
 const SelectorKernels& selector_kernels(Isa isa) {
     if (!isa_supported(isa)) fail("selector_kernels(", isa_name(isa), "): this CPU lacks it");
-    switch (isa) {
-        case Isa::AVX512: return kern::kSelectorKernelsAvx512;
-        case Isa::AVX2: return kern::kSelectorKernelsAvx2;
-        default: return kern::kSelectorKernelsScalar;
-    }
+    // The ISA levels are a ladder: AVX512_VNNI and AVX512_BF16 use the AVX-512 selector kernels.
+    if (int(isa) >= int(Isa::AVX512)) return kern::kSelectorKernelsAvx512;
+    if (isa == Isa::AVX2) return kern::kSelectorKernelsAvx2;
+    return kern::kSelectorKernelsScalar;
 }
 
 const SelectorKernels& selector_kernels() { return selector_kernels(active_isa()); }

@@ -1,10 +1,15 @@
 // Kernels: CPU features / ISA selection, and matmul for every weight type on every ISA this CPU runs, against the
-// scalar reference (error bound relative to sum |x||w| * K * eps), plus bitwise determinism over thread counts.
+// scalar reference (f32 / f16 weights: error bound relative to sum |x||w| * K * eps; bf16 and int8 formats: bit for
+// bit), with and without pre-packed panels, plus bitwise determinism over thread counts.
 #include <gtest/gtest.h>
 
+#include <array>
 #include <cmath>
+#include <cstdio>
 #include <cstdlib>
 #include <cstring>
+#include <limits>
+#include <memory>
 #include <random>
 #include <string>
 #include <vector>
@@ -21,12 +26,16 @@ const GGMLType kTypes[] = {GGMLType::F32, GGMLType::F16, GGMLType::BF16, GGMLTyp
 
 std::vector<Isa> supported_isas() {
     std::vector<Isa> v;
-    for (Isa i : {Isa::Scalar, Isa::AVX2, Isa::AVX512})
-        if (tp::isa_supported(i)) v.push_back(i);
+    for (int i = 0; i < tp::kIsaCount; ++i) {
+        if (tp::isa_supported(Isa(i))) v.push_back(Isa(i));
+        else std::printf("ISA %s: not supported by this CPU, its kernels not run\n", tp::isa_name(Isa(i)));
+    }
     return v;
 }
 
 bool is_block(GGMLType t) { return t == GGMLType::Q8_0 || t == GGMLType::Q4_0; }
+// Formats whose kernels must equal matmul_ref bit for bit (kernels/kernels.h).
+bool is_exact(GGMLType t) { return t == GGMLType::BF16 || is_block(t); }
 
 // Restores the process's active ISA after a test that switches it.
 struct IsaGuard {
@@ -39,11 +48,13 @@ struct Weights {
     int64_t N, K;
     std::vector<uint8_t> bytes;
     std::vector<float> deq;  // reference dequantisation, N x K
+    std::shared_ptr<tp::PackedWeights> packed;
     tp::WeightRef ref() const { return {type, bytes.data(), N, K}; }
+    tp::WeightRef packed_ref() const { return {type, bytes.data(), N, K, packed.get()}; }
 };
 
 Weights make_weights(GGMLType t, int64_t N, int64_t K, std::mt19937& rng, float scale = 1.0f) {
-    Weights w{t, N, K, {}, {}};
+    Weights w{t, N, K, {}, {}, nullptr};
     std::normal_distribution<float> nd(0.0f, scale);
     const size_t stride = tp::ggml_row_size(t, K);
     w.bytes.resize(stride * size_t(N) + 1);
@@ -84,21 +95,28 @@ Problem make_problem(GGMLType t, int64_t M, int64_t N, int64_t K, bool with_bias
     return p;
 }
 
-std::vector<float> run(const Problem& p, tp::ThreadPool* pool) {
+std::vector<float> run(const Problem& p, tp::ThreadPool* pool, bool packed = false) {
     std::vector<float> y(size_t(p.M * p.ldy), kSentinel);
-    tp::matmul(p.x.data(), p.M, p.ldx, p.w.ref(), p.with_bias ? p.bias.data() : nullptr, y.data(), p.ldy, pool);
+    tp::matmul(p.x.data(), p.M, p.ldx, packed ? p.w.packed_ref() : p.w.ref(), p.with_bias ? p.bias.data() : nullptr,
+               y.data(), p.ldy, pool);
     return y;
 }
 
-// |y - ref| <= 2 K eps (sum_k |x_k w_k| + |bias|) per element (both sides have error <= K eps sum |.|), and the
-// padding between rows of y is untouched.
+// f32 / f16: |y - ref| <= 2 K eps (sum_k |x_k w_k| + |bias|) per element (both sides have error <= K eps sum |.|);
+// bf16 / int8: y == ref bit for bit. And the padding between rows of y is untouched.
 void check_against_ref(const Problem& p, const std::vector<float>& y, const std::string& what) {
     std::vector<float> yr(size_t(p.M * p.ldy), kSentinel);
     tp::matmul_ref(p.x.data(), p.M, p.ldx, p.w.ref(), p.with_bias ? p.bias.data() : nullptr, yr.data(), p.ldy);
     const double eps = std::numeric_limits<float>::epsilon();
     int bad = 0;
     for (int64_t m = 0; m < p.M; ++m) {
-        for (int64_t n = 0; n < p.N; ++n) {
+        for (int64_t n = 0; n < p.N && is_exact(p.w.type); ++n) {
+            const float got = y[size_t(m * p.ldy + n)], want = yr[size_t(m * p.ldy + n)];
+            if (std::memcmp(&got, &want, 4) != 0 && bad++ < 5)
+                ADD_FAILURE() << what << ": y[" << m << "," << n << "] = " << got << ", ref " << want
+                              << " (must be bitwise equal)";
+        }
+        for (int64_t n = 0; n < p.N && !is_exact(p.w.type); ++n) {
             double mag = p.with_bias ? std::fabs(p.bias[size_t(n)]) : 0.0;
             for (int64_t k = 0; k < p.K; ++k)
                 mag += std::fabs(double(p.x[size_t(m * p.ldx + k)]) * p.w.deq[size_t(n * p.K + k)]);
@@ -135,6 +153,14 @@ TEST(CpuFeatures, DescribeAndBestIsa) {
     EXPECT_STREQ(tp::isa_name(Isa::Scalar), "scalar");
     EXPECT_STREQ(tp::isa_name(Isa::AVX2), "avx2");
     EXPECT_STREQ(tp::isa_name(Isa::AVX512), "avx512");
+    EXPECT_STREQ(tp::isa_name(Isa::AVX512_VNNI), "avx512vnni");
+    EXPECT_STREQ(tp::isa_name(Isa::AVX512_BF16), "avx512bf16");
+    // A ladder: a level is supported only when every level below it is.
+    for (int i = 1; i < tp::kIsaCount; ++i) {
+        if (tp::isa_supported(Isa(i))) {
+            EXPECT_TRUE(tp::isa_supported(Isa(i - 1))) << tp::isa_name(Isa(i));
+        }
+    }
     std::printf("cpu: %s; best isa: %s\n", f.describe().c_str(), tp::isa_name(tp::best_isa()));
 }
 
@@ -150,7 +176,9 @@ TEST(CpuFeatures, EnvOverrideIsCapped) {
     setenv("THINKPROPRIO_ISA", "AVX2", 1);
     EXPECT_EQ(tp::best_isa(), int(hw) >= int(Isa::AVX2) ? Isa::AVX2 : hw);
     setenv("THINKPROPRIO_ISA", "avx512", 1);
-    EXPECT_EQ(tp::best_isa(), hw);  // capped at what the CPU has
+    EXPECT_EQ(tp::best_isa(), int(hw) >= int(Isa::AVX512) ? Isa::AVX512 : hw);  // capped at what the CPU has
+    setenv("THINKPROPRIO_ISA", "avx512bf16", 1);
+    EXPECT_EQ(tp::best_isa(), hw);
     setenv("THINKPROPRIO_ISA", "auto", 1);
     EXPECT_EQ(tp::best_isa(), hw);
     setenv("THINKPROPRIO_ISA", "sse9", 1);
@@ -166,7 +194,8 @@ TEST(CpuFeatures, EnvOverrideIsCapped) {
 
 TEST(CpuFeatures, SetActiveIsa) {
     IsaGuard guard;
-    for (Isa i : {Isa::Scalar, Isa::AVX2, Isa::AVX512}) {
+    for (int ii = 0; ii < tp::kIsaCount; ++ii) {
+        const Isa i = Isa(ii);
         if (tp::isa_supported(i)) {
             tp::set_active_isa(i);
             EXPECT_EQ(tp::active_isa(), i);
@@ -203,8 +232,16 @@ TEST(Matmul, AllTypesIsasAndShapesMatchReference) {
             for (const Shape& s : shapes) {
                 for (bool bias : {false, true}) {
                     const int64_t pad_x = bias ? 3 : 0, pad_y = bias ? 0 : 5;
-                    const Problem p = make_problem(t, s.M, s.N, s.K, bias, pad_x, pad_y, seed++);
-                    check_against_ref(p, run(p, nullptr), describe(isa, t, s.M, s.N, s.K, bias));
+                    Problem p = make_problem(t, s.M, s.N, s.K, bias, pad_x, pad_y, seed++);
+                    const std::vector<float> y = run(p, nullptr);
+                    check_against_ref(p, y, describe(isa, t, s.M, s.N, s.K, bias));
+                    // Pre-packed panels give the same bits.
+                    p.w.packed = tp::pack_weights(p.w.ref(), nullptr);
+                    if (p.w.packed && is_exact(t)) {
+                        const std::vector<float> yp = run(p, nullptr, true);
+                        ASSERT_EQ(0, std::memcmp(y.data(), yp.data(), y.size() * sizeof(float)))
+                            << describe(isa, t, s.M, s.N, s.K, bias) << ": pre-packed panels differ";
+                    }
                     if (HasFailure()) return;
                 }
             }
@@ -228,6 +265,7 @@ TEST(Matmul, IdentityReproducesDequantisedWeights) {
     for (Isa isa : supported_isas()) {
         tp::set_active_isa(isa);
         for (GGMLType t : kTypes) {
+            if (is_block(t)) continue;  // int8 activations: 1 = 127 * (1 / 127) is not exact (checked vs matmul_ref)
             for (int64_t M : {int64_t(5), int64_t(64)}) {  // GEMV and GEMM paths
                 const int64_t K = 64, N = 45;
                 const Weights w = make_weights(t, N, K, rng, 3.0f);
@@ -268,6 +306,14 @@ TEST(Matmul, BitwiseIdenticalForAnyThreadCount) {
                     ASSERT_EQ(0, std::memcmp(y.data(), y0.data(), y.size() * sizeof(float)))
                         << what << " differs with " << pool->size() << " threads";
                 }
+                Problem pp = p;
+                pp.w.packed = tp::pack_weights(p.w.ref(), &p2);
+                if (pp.w.packed && is_exact(t))
+                    for (tp::ThreadPool* pool : {&p1, &p2, &p3}) {
+                        const std::vector<float> y = run(pp, pool, true);
+                        ASSERT_EQ(0, std::memcmp(y.data(), y0.data(), y.size() * sizeof(float)))
+                            << what << " pre-packed differs with " << pool->size() << " threads";
+                    }
                 check_against_ref(p, y0, what);
             }
         }
@@ -347,6 +393,122 @@ TEST(Matmul, LargeValuesAndCancellation) {
             for (float v : y) EXPECT_EQ(v, 0.0f) << tp::isa_name(isa);  // products are powers of two: every partial sum is exact
         }
     }
+}
+
+}  // namespace
+
+namespace {
+
+float bits_f(uint32_t u) {
+    float f;
+    std::memcpy(&f, &u, 4);
+    return f;
+}
+
+TEST(ComputeFormats, RoundBf16IsNearestEvenWithSubnormalsFlushed) {
+    EXPECT_EQ(tp::round_bf16(1.0f), 0x3F80);
+    EXPECT_EQ(tp::round_bf16(-2.0f), 0xC000);
+    EXPECT_EQ(tp::round_bf16(bits_f(0x3F808000u)), 0x3F80);  // tie, even stays
+    EXPECT_EQ(tp::round_bf16(bits_f(0x3F818000u)), 0x3F82);  // tie, odd rounds up
+    EXPECT_EQ(tp::round_bf16(bits_f(0x3F808001u)), 0x3F81);
+    EXPECT_EQ(tp::round_bf16(bits_f(0x7F7FFFFFu)), 0x7F80);  // FLT_MAX rounds to inf
+    EXPECT_EQ(tp::round_bf16(bits_f(0x007FFFFFu)), 0x0000);  // subnormal -> 0 (not up to the smallest normal)
+    EXPECT_EQ(tp::round_bf16(bits_f(0x807FFFFFu)), 0x8000);
+    EXPECT_EQ(tp::round_bf16(bits_f(0x7F800001u)) & 0x7FC0, 0x7FC0);  // signalling NaN -> quiet NaN
+    EXPECT_EQ(tp::round_bf16(INFINITY), 0x7F80);
+}
+
+TEST(ComputeFormats, ActivationBlockQuantisation) {
+    float x[32];
+    int8_t q[32];
+    float d;
+    for (int i = 0; i < 32; ++i) x[i] = 0.25f * float(i - 16);
+    int s = tp::quantize_act_block(x, q, &d);
+    EXPECT_EQ(d, 4.0f / 127.0f);
+    EXPECT_EQ(q[0], -127);  // -4 is the largest magnitude
+    EXPECT_EQ(q[16], 0);
+    int sum = 0;
+    for (int i = 0; i < 32; ++i) {
+        sum += q[i];
+        EXPECT_LE(std::fabs(q[i] * d - x[i]), 0.5f * d * 1.0001f) << i;
+    }
+    EXPECT_EQ(s, sum);
+    for (float& v : x) v = 0.0f;
+    EXPECT_EQ(tp::quantize_act_block(x, q, &d), 0);
+    EXPECT_EQ(d, 0.0f);
+    x[5] = NAN;
+    EXPECT_EQ(tp::quantize_act_block(x, q, &d), 0);
+    EXPECT_TRUE(std::isnan(d));
+    x[5] = INFINITY;
+    tp::quantize_act_block(x, q, &d);
+    EXPECT_TRUE(std::isnan(d));
+    x[5] = 1e-38f;  // smaller than 127 x the smallest normal: counts as zero
+    EXPECT_EQ(tp::quantize_act_block(x, q, &d), 0);
+    EXPECT_EQ(d, 0.0f);
+}
+
+// Non-finite activations give non-finite outputs on every ISA (never a finite garbage value), and a non-finite row
+// does not disturb the others.
+TEST(ComputeFormats, NonFiniteActivationsPropagate) {
+    IsaGuard guard;
+    for (Isa isa : supported_isas()) {
+        tp::set_active_isa(isa);
+        for (GGMLType t : kTypes) {
+            for (int64_t M : {int64_t(3), int64_t(70)}) {
+                Problem p = make_problem(t, M, 40, 96, true, 0, 0, 5);
+                p.x[size_t(1 * p.ldx + 40)] = NAN;
+                const std::vector<float> y = run(p, nullptr);
+                for (int64_t n = 0; n < p.N; ++n) {
+                    EXPECT_FALSE(std::isfinite(y[size_t(1 * p.ldy + n)])) << tp::isa_name(isa) << " "
+                                                                           << tp::ggml_type_name(t) << " M=" << M;
+                    EXPECT_TRUE(std::isfinite(y[size_t(0 * p.ldy + n)]));
+                    EXPECT_TRUE(std::isfinite(y[size_t(2 * p.ldy + n)]));
+                }
+            }
+        }
+    }
+}
+
+// BF16 and int8: every ISA and both paths give the reference's bits, so also each other's; here over shapes that
+// cross every tile edge of every ISA with one problem per shape.
+TEST(ComputeFormats, ExactFormatsAgreeAcrossIsas) {
+    IsaGuard guard;
+    const std::vector<std::array<int64_t, 3>> shapes = {{1, 40, 64}, {7, 33, 96}, {10, 100, 320}, {13, 70, 2048},
+                                                        {49, 65, 576}, {130, 47, 256}};
+    for (GGMLType t : {GGMLType::BF16, GGMLType::Q8_0, GGMLType::Q4_0}) {
+        uint32_t seed = 900;
+        for (const auto& s : shapes) {
+            const Problem p = make_problem(t, s[0], s[1], s[2], true, 2, 1, seed++);
+            tp::set_active_isa(Isa::Scalar);
+            const std::vector<float> y0 = run(p, nullptr);
+            for (Isa isa : supported_isas()) {
+                tp::set_active_isa(isa);
+                const std::vector<float> y = run(p, nullptr);
+                ASSERT_EQ(0, std::memcmp(y.data(), y0.data(), y.size() * sizeof(float)))
+                    << tp::isa_name(isa) << " vs scalar: " << describe(isa, t, s[0], s[1], s[2], true);
+            }
+        }
+    }
+}
+
+TEST(PackedWeights, LayoutSizesAndErrors) {
+    std::mt19937 rng(3);
+    const Weights w = make_weights(GGMLType::Q8_0, 37, 96, rng);
+    auto pw = tp::pack_weights(w.ref(), nullptr);
+    ASSERT_TRUE(pw);
+    EXPECT_EQ(pw->rows(), 37);
+    EXPECT_EQ(pw->cols(), 96);
+    EXPECT_EQ(reinterpret_cast<uintptr_t>(pw->data()) % 64, 0u);
+    EXPECT_EQ(pw->panel_bytes(), size_t(1088 + 576));  // 3 blocks: one record of two, one of one
+    EXPECT_EQ(pw->bytes(), 3 * pw->panel_bytes());      // 37 columns -> 3 panels of 16
+    const Weights h = make_weights(GGMLType::F16, 4, 8, rng);
+    EXPECT_FALSE(tp::pack_weights(h.ref(), nullptr));  // f16 is widened per call
+    // Panels of another matrix are refused.
+    const Weights w2 = make_weights(GGMLType::Q8_0, 36, 96, rng);
+    std::vector<float> x(96), y(40);
+    tp::WeightRef bad = w2.ref();
+    bad.packed = pw.get();
+    EXPECT_THROW(tp::matmul(x.data(), 1, 96, bad, nullptr, y.data(), 40, nullptr), tp::Error);
 }
 
 }  // namespace

@@ -221,10 +221,11 @@ class PolicyGolden : public ::testing::TestWithParam<std::string> {};
 
 TEST_P(PolicyGolden, MatchesReference) { expect_pass(run_case(GetParam())); }
 
-// The portable and AVX2 kernels reach the same answers end to end (the dispatch picks AVX-512 on this machine).
+// Every kernel level the CPU has (scalar, AVX2, AVX-512, with VNNI, with BF16) reaches the same answers end to end.
 TEST(PolicyGoldenIsa, EveryIsaTheCpuHasMatchesReference) {
     const tp::Isa best = tp::active_isa();
-    for (tp::Isa isa : {tp::Isa::Scalar, tp::Isa::AVX2, tp::Isa::AVX512}) {
+    for (int i = 0; i < tp::kIsaCount; ++i) {
+        const tp::Isa isa = tp::Isa(i);
         if (!tp::isa_supported(isa)) {
             std::printf("ISA %s: not supported by this CPU, not run\n", tp::isa_name(isa));
             continue;
@@ -306,7 +307,8 @@ TEST(PolicyGoldenChecks, ANaNInOneStageFailsEveryCheckDownstream) {
 // word embeddings both of the type): the kept set may change a little (one flipped vote changes the encoder's
 // sequence, which moves the actions far more than the weights' rounding does) and the actions move by the
 // quantization error. Bounds are about twice the worst case measured (README "Quantized models end to end"); q4_0's
-// largest single action error (1.49 of a possible 2) is not bounded, its mean error is.
+// largest single action error (1.49 of a possible 2) is not bounded, its mean error is. q8_0 / q4_0 quantise the
+// activations per 32-block too (kernels/kernels.h, compute formats): q8_0's kept sets lose up to 3 of 36 tokens.
 TEST(PolicyGoldenQuantized, F16Q8Q4StayWithinMeasuredBounds) {
     struct Bound {
         const char* type;
@@ -314,7 +316,7 @@ TEST(PolicyGoldenQuantized, F16Q8Q4StayWithinMeasuredBounds) {
         double mean_action_err;  // over the cases, the largest mean |action - reference|
         double min_overlap;      // over the cases, min |kept ∩ ref| / |kept ∪ ref|
     };
-    for (const Bound b : {Bound{"f16", 3e-3, 5e-4, 1.0}, Bound{"q8_0", 0.5, 0.07, 0.94},
+    for (const Bound b : {Bound{"f16", 3e-3, 5e-4, 1.0}, Bound{"q8_0", 0.5, 0.07, 0.83},
                           Bound{"q4_0", 2.0, 0.35, 0.7}}) {
         double worst_err = 0, worst_mean = 0, worst_overlap = 1;
         for (const std::string name : {"trained-tiny-224-0", "trained-tiny-224-1", "trained-tiny-224-2"}) {

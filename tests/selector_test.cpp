@@ -8,6 +8,7 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <cstdio>
 #include <cstring>
 #include <random>
 #include <string>
@@ -24,8 +25,10 @@ using ld = long double;
 
 std::vector<Isa> supported_isas() {
     std::vector<Isa> v;
-    for (Isa i : {Isa::Scalar, Isa::AVX2, Isa::AVX512})
-        if (tp::isa_supported(i)) v.push_back(i);
+    for (int i = 0; i < tp::kIsaCount; ++i) {
+        if (tp::isa_supported(Isa(i))) v.push_back(Isa(i));
+        else std::printf("ISA %s: not supported by this CPU, its kernels not run\n", tp::isa_name(Isa(i)));
+    }
     return v;
 }
 
