@@ -1,6 +1,13 @@
 #include "runtime/model.h"
 
+#include <sys/mman.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <cstdlib>
+#include <cstring>
 #include <map>
+#include <thread>
 
 #include "base/error.h"
 #include "runtime/tensor_table.h"
@@ -8,13 +15,55 @@
 namespace tp {
 namespace {
 
+// Drops the pages of [p, p + n) from this process (they stay in the page cache and come back on a later read):
+// after packing, the file's copy of a matrix is not read again, so RSS holds each matrix once.
+void release_pages(const void* p, size_t n) {
+    const uintptr_t page = uintptr_t(sysconf(_SC_PAGESIZE));
+    const uintptr_t b = (uintptr_t(p) + page - 1) & ~(page - 1), e = (uintptr_t(p) + n) & ~(page - 1);
+    if (e > b) madvise(reinterpret_cast<void*>(b), e - b, MADV_DONTNEED);
+}
+
+// Maps [p, p + n) in one call before packing reads it (page by page first-touch faults cost about as much as the
+// packing in a Firecracker VM). Advice only: older kernels without MADV_POPULATE_READ fault the pages in as usual.
+void populate_pages(const void* p, size_t n) {
+#ifdef MADV_POPULATE_READ
+    const uintptr_t page = uintptr_t(sysconf(_SC_PAGESIZE));
+    const uintptr_t b = uintptr_t(p) & ~(page - 1), e = (uintptr_t(p) + n + page - 1) & ~(page - 1);
+    madvise(reinterpret_cast<void*>(b), e - b, MADV_POPULATE_READ);
+#else
+    (void)p;
+    (void)n;
+#endif
+}
+
+// THINKPROPRIO_PREPACK=0 keeps matrices in the file's row layout (matmul then packs per call), for comparisons.
+bool prepack_enabled() {
+    const char* v = std::getenv("THINKPROPRIO_PREPACK");
+    return !v || std::strcmp(v, "0") != 0;
+}
+
+// Lays a matrix out in the kernels' panels (kernels/kernels.h, pack_weights) and releases the file's pages of it.
+void pack_matrix(Tensor& t, ThreadPool& pool) {
+    const WeightRef w = t.matrix();
+    const size_t bytes = ggml_row_size(w.type, w.cols) * size_t(w.rows);
+    populate_pages(t.data, bytes);
+    std::unique_ptr<PackedWeights> p = pack_weights(w, &pool);
+    if (p) {
+        t.packed = std::move(p);
+        release_pages(t.data, bytes);
+    }
+}
+
 // The file's tensors checked against the tensor table (runtime/tensor_table.h) for this config, before any weight is
 // bound: every required tensor present, every present one with the table's shape and a type its role allows.
 // An absent optional tensor whose default is a table (RoPE, temporal) gets that table, made here and owned by the
 // model; other absent ones stay absent and the stage that uses them applies the default. Errors name file and tensor.
 class TensorBinder {
 public:
-    TensorBinder(const GGUFReader& r, const ModelConfig& c, int n_time_grid, std::list<std::vector<float>>& made) {
+    // pack_pool: pre-pack every matrix used through linear() (null: keep the file's rows). layouts: (name, kernel
+    // panel layout) of each of those matrices, packed or not.
+    TensorBinder(const GGUFReader& r, const ModelConfig& c, int n_time_grid, std::list<std::vector<float>>& made,
+                 ThreadPool* pack_pool, std::vector<std::pair<std::string, std::string>>& layouts) {
         for (const ModelTensor& want : model_tensors(c, n_time_grid)) {
             Tensor t;
             t.name = want.name;
@@ -39,6 +88,10 @@ public:
                 if (want.rule->role == TensorRole::Matrix || want.rule->role == TensorRole::Embed)
                     fail_as(ErrorKind::Unsupported, r.path(), ": tensor '", want.name, "' has unsupported type ", ggml_type_name(t.type));
                 fail_as(ErrorKind::Unsupported, r.path(), ": tensor '", want.name, "' must be f32, file has ", ggml_type_name(t.type));
+            }
+            if (used_through_linear(*want.rule)) {
+                layouts.emplace_back(t.name, PackedWeights::layout_name(t.type));
+                if (pack_pool) pack_matrix(t, *pack_pool);
             }
             tensors_[want.name] = std::move(t);
         }
@@ -69,7 +122,7 @@ const std::string& Model::path() const {
     return gguf_ ? gguf_->path() : none;
 }
 
-std::unique_ptr<Model> Model::load(const std::string& path) {
+std::unique_ptr<Model> Model::load(const std::string& path, bool prepack) {
     auto m = std::unique_ptr<Model>(new Model());
     m->gguf_ = std::make_unique<GGUFReader>(path);
     const GGUFReader& r = *m->gguf_;
@@ -89,7 +142,10 @@ std::unique_ptr<Model> Model::load(const std::string& path) {
         for (const GGUFValue& e : g->array) a.t_grid.push_back(static_cast<float>(e.f));
     }
     const int T = static_cast<int>(a.t_grid.size());
-    const TensorBinder L(r, c, T, m->made_tables_);
+    std::unique_ptr<ThreadPool> pack_pool;
+    if (prepack && prepack_enabled())
+        pack_pool = std::make_unique<ThreadPool>(int(std::clamp(std::thread::hardware_concurrency(), 1u, 8u)));
+    const TensorBinder L(r, c, T, m->made_tables_, pack_pool.get(), m->kernel_layouts_);
 
     // ---- vision
     for (int s = 0; s < c.n_stages(); ++s) {

@@ -71,7 +71,10 @@ public:
     // Opens and validates the file against the tensor table (runtime/tensor_table.h): every required tensor is
     // present, every present one has the table's shape and a type its role allows; absent optional tensors take the
     // table's default. Errors name the file and the tensor or key.
-    static std::unique_ptr<Model> load(const std::string& path);
+    // prepack: lay every matrix used through linear() out in the kernels' panels now (kernels/kernels.h,
+    // pack_weights), so no matmul call re-packs; the file's pages of those matrices are then released. false (or
+    // env THINKPROPRIO_PREPACK=0) keeps them in the file's row layout (matmul packs per call).
+    static std::unique_ptr<Model> load(const std::string& path, bool prepack = true);
 
     // A model with only a configuration and no file, whose public weight views the caller fills (the converter
     // uses it to compute the precomputed tables with the runtime's own code).
@@ -83,6 +86,9 @@ public:
     const Tokenizer& tokenizer() const { return *tokenizer_; }
     const std::string& prompt_template() const { return prompt_template_; }
     bool has_selector() const { return !cfg_.flower_mode; }
+    // (tensor name, kernel panel layout) of every matrix the runtime pre-packs at load, in load order; filled
+    // whether or not this load packed them (`inspect` shows it).
+    const std::vector<std::pair<std::string, std::string>>& kernel_layouts() const { return kernel_layouts_; }
     int flow_token_id() const { return flow_token_id_; }
 
     VisionWeights vision;
@@ -97,6 +103,7 @@ private:
     std::string prompt_template_;
     int flow_token_id_ = 51289;
     std::list<std::vector<float>> made_tables_;  // defaults of absent optional tables (RoPE, temporal); views point here
+    std::vector<std::pair<std::string, std::string>> kernel_layouts_;
 };
 
 }  // namespace tp

@@ -30,6 +30,7 @@ WeightRef Tensor::matrix() const {
     w.data = data;
     w.rows = shape[0];
     w.cols = numel() / shape[0];
+    w.packed = packed.get();
     return w;
 }
 

@@ -3,6 +3,7 @@
 // accumulated in double so the f32 path stays close to the float64 reference.
 #pragma once
 #include <cstdint>
+#include <memory>
 #include <string>
 #include <vector>
 
@@ -18,6 +19,9 @@ struct Tensor {
     GGMLType type = GGMLType::F32;
     std::vector<int64_t> shape;
     const void* data = nullptr;
+    // The matrix in the kernels' panel layout, made once at model load (null: not pre-packed; matmul packs per
+    // call). Shared by the copies of this Tensor.
+    std::shared_ptr<const PackedWeights> packed;
 
     bool present() const { return data != nullptr; }
     int64_t numel() const;

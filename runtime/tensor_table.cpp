@@ -28,6 +28,10 @@ bool role_allows_type(TensorRole r, GGMLType t) {
     return t == GGMLType::F32;
 }
 
+bool used_through_linear(const TensorRule& rule) {
+    return rule.role == TensorRole::Matrix || std::string(rule.name) == "v.conv.{s}.weight";
+}
+
 const char* absent_text(Absent a) {
     switch (a) {
         case Absent::NotAllowed: return "required";

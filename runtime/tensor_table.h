@@ -70,6 +70,10 @@ struct TensorRule {
 const std::vector<TensorRule>& tensor_rules();
 // The rule with this name pattern (e.g. "a.blk.{b}.rope_cos"); throws tp::Error when there is none.
 const TensorRule& tensor_rule(const std::string& pattern);
+// The stages multiply this tensor through linear() (every Matrix, and the patch-embedding convolutions
+// v.conv.{s}.weight as an im2col product), so Model::load lays it out in the kernels' panels (docs/gguf-layout.md,
+// "Kernel panel layout").
+bool used_through_linear(const TensorRule& rule);
 // The pattern with {s} / {j} / {b} replaced.
 std::string tensor_name(const std::string& pattern, int s = -1, int j = -1, int b = -1);
 

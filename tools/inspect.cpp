@@ -8,11 +8,14 @@
 // configuration: each tensor row shows its role ("-" when the table does not list it), and a summary names the
 // absent optional tensors with what the runtime uses instead, missing required ones and tensors the table lacks
 // (only counts with --no-tensors). Files without a readable configuration say why they were not checked.
+// Each matrix the runtime multiplies through linear() also shows the kernel panel layout Model::load gives it
+// ("kernel": docs/gguf-layout.md, "Kernel panel layout"; "-" / null for tensors used as stored); the file itself
+// keeps every tensor in its plain GGUF row layout.
 //
 // --json prints exactly one JSON object:
 //   {"file", "version", "alignment", "data_offset", "file_size",
 //    "metadata": {key: value, ... in file order},
-//    "tensors": [{"name", "type", "shape", "bytes", "offset", "role"}, ...]   (left out with --no-tensors),
+//    "tensors": [{"name", "type", "shape", "bytes", "offset", "role", "kernel"}, ...]   (left out with --no-tensors),
 //    "tensor_table": {"checked": bool, "why_not" (unchecked), "expected", "absent_optional": [{"name", "default"}],
 //                     "missing_required": [names], "not_in_table": [names]},
 //    "totals": {"tensors", "parameters", "bytes", "bits_per_weight"}}
@@ -34,6 +37,7 @@
 
 #include "base/error.h"
 #include "formats/gguf.h"
+#include "kernels/kernels.h"
 #include "runtime/config.h"
 #include "runtime/tensor_table.h"
 #include "tools/command.h"
@@ -187,6 +191,7 @@ struct TableCheck {
     std::string why_not;
     size_t expected = 0;
     std::map<std::string, std::string> role_of;                    // file tensor -> role name
+    std::map<std::string, std::string> kernel_of;                  // file tensor -> panel layout at load
     std::vector<std::pair<std::string, std::string>> absent_optional;  // name, what the runtime uses
     std::vector<std::string> missing_required, not_in_table;
 };
@@ -208,8 +213,9 @@ TableCheck check_tensor_table(const tp::GGUFReader& r) {
         out.checked = true;
         for (const tp::ModelTensor& t : tp::model_tensors(cfg, n_time_grid)) {
             ++out.expected;
-            if (r.find_tensor(t.name)) {
+            if (const tp::GGUFTensorInfo* info = r.find_tensor(t.name)) {
                 out.role_of[t.name] = tp::role_name(t.rule->role);
+                if (tp::used_through_linear(*t.rule)) out.kernel_of[t.name] = tp::PackedWeights::layout_name(info->type);
             } else if (t.required) {
                 out.missing_required.push_back(t.name);
             } else {
@@ -224,6 +230,11 @@ TableCheck check_tensor_table(const tp::GGUFReader& r) {
     for (const tp::GGUFTensorInfo& t : r.tensors())
         if (!out.role_of.count(t.name)) out.not_in_table.push_back(t.name);
     return out;
+}
+
+const std::string* kernel_layout(const TableCheck& c, const std::string& name) {
+    auto it = c.kernel_of.find(name);
+    return it == c.kernel_of.end() ? nullptr : &it->second;
 }
 
 std::string role_text(const TableCheck& c, const std::string& name) {
@@ -279,6 +290,8 @@ int inspect_main(int argc, char** argv) {
                 e["bytes"] = t.nbytes;
                 e["offset"] = t.offset;
                 e["role"] = role_text(table, t.name);
+                const std::string* k = kernel_layout(table, t.name);
+                e["kernel"] = k ? Json(*k) : Json(nullptr);
                 ts.push_back(std::move(e));
             }
             o["tensors"] = std::move(ts);
@@ -335,12 +348,14 @@ int inspect_main(int argc, char** argv) {
         }
         nw = std::min<size_t>(nw, 64);
         std::printf("tensors (%zu):\n", r.tensors().size());
-        std::printf("  %-*s  %-5s  %-*s  %12s  %12s  %s\n", static_cast<int>(nw), "name", "type",
-                    static_cast<int>(sw), "shape", "bytes", "offset", "role");
+        std::printf("  %-*s  %-5s  %-*s  %12s  %12s  %-6s  %s\n", static_cast<int>(nw), "name", "type",
+                    static_cast<int>(sw), "shape", "bytes", "offset", "role", "kernel layout at load");
         for (const tp::GGUFTensorInfo& t : r.tensors()) {
-            std::printf("  %-*s  %-5s  %-*s  %12zu  %12llu  %s\n", static_cast<int>(nw), t.name.c_str(),
+            const std::string* k = kernel_layout(table, t.name);
+            std::printf("  %-*s  %-5s  %-*s  %12zu  %12llu  %-6s  %s\n", static_cast<int>(nw), t.name.c_str(),
                         tp::ggml_type_name(t.type), static_cast<int>(sw), shape_text(t.torch_shape()).c_str(),
-                        t.nbytes, static_cast<unsigned long long>(t.offset), role_text(table, t.name).c_str());
+                        t.nbytes, static_cast<unsigned long long>(t.offset), role_text(table, t.name).c_str(),
+                        k ? k->c_str() : "-");
         }
     }
     if (!table.checked) {
