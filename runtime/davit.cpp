@@ -5,6 +5,7 @@
 #include <cstring>
 
 #include "base/error.h"
+#include "kernels/vecops.h"
 
 namespace tp {
 
@@ -41,22 +42,7 @@ void patch_embed(const float* x, int B, bool x_is_chw, int H, int W, int Cin, co
 }
 
 void depthwise_conv3x3(const float* x, int H, int W, int C, const float* w, const float* b, float* y) {
-    for (int h = 0; h < H; ++h) {
-        for (int wx = 0; wx < W; ++wx) {
-            float* out = y + (static_cast<size_t>(h) * W + wx) * C;
-            for (int c = 0; c < C; ++c) out[c] = b[c];
-            for (int ky = 0; ky < 3; ++ky) {
-                const int iy = h + ky - 1;
-                if (iy < 0 || iy >= H) continue;
-                for (int kx = 0; kx < 3; ++kx) {
-                    const int ix = wx + kx - 1;
-                    if (ix < 0 || ix >= W) continue;
-                    const float* in = x + (static_cast<size_t>(iy) * W + ix) * C;
-                    for (int c = 0; c < C; ++c) out[c] += w[c * 9 + ky * 3 + kx] * in[c];
-                }
-            }
-        }
-    }
+    dwconv3x3(x, H, W, C, w, b, y);
 }
 
 namespace {

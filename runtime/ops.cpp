@@ -3,10 +3,10 @@
 #include <algorithm>
 #include <cmath>
 
-#include <unsupported/Eigen/SpecialFunctions>
 #include <cstring>
 
 #include "base/error.h"
+#include "kernels/vecops.h"
 
 namespace tp {
 
@@ -53,26 +53,7 @@ void linear(const float* x, int64_t M, const Tensor& W, const Tensor* bias, floa
 }
 
 void layer_norm_to(const float* x, float* y, int64_t rows, int64_t dim, const float* w, const float* b, double eps) {
-    for (int64_t r = 0; r < rows; ++r) {
-        const float* xr = x + r * dim;
-        float* yr = y + r * dim;
-        double mean = 0.0;
-        for (int64_t i = 0; i < dim; ++i) mean += xr[i];
-        mean /= dim;
-        double var = 0.0;
-        for (int64_t i = 0; i < dim; ++i) {
-            double d = xr[i] - mean;
-            var += d * d;
-        }
-        var /= dim;
-        const double inv = 1.0 / std::sqrt(var + eps);
-        for (int64_t i = 0; i < dim; ++i) {
-            double v = (xr[i] - mean) * inv;
-            if (w) v *= w[i];
-            if (b) v += b[i];
-            yr[i] = static_cast<float>(v);
-        }
-    }
+    layer_norm_rows(x, y, rows, dim, w, b, eps);
 }
 
 void layer_norm(float* x, int64_t rows, int64_t dim, const float* w, const float* b, double eps) {
@@ -92,34 +73,13 @@ void rms_norm_to(const float* x, float* y, int64_t rows, int64_t dim, const floa
 
 void layer_norm0(float* x, int64_t dim, double eps) { layer_norm_to(x, x, 1, dim, nullptr, nullptr, eps); }
 
-void gelu_erf(float* x, int64_t n) {
-    // Eigen's vectorised erf (a rational approximation, |error| <= 4.2e-7 against the exact erf over the whole float
-    // range, measured) is ~10x faster than libm's erff; GELU is a large share of the vision tower otherwise.
-    constexpr int64_t kChunk = 4096;
-    float buf[kChunk];
-    for (int64_t i0 = 0; i0 < n; i0 += kChunk) {
-        const int64_t m = std::min(kChunk, n - i0);
-        Eigen::Map<Eigen::ArrayXf> xs(x + i0, m), e(buf, m);
-        e = (xs * 0.70710678118654752f).erf();
-        xs = 0.5f * xs * (1.0f + e);
-    }
-}
+void gelu_erf(float* x, int64_t n) { gelu_erf_inplace(x, n); }
 
 void silu(float* x, int64_t n) {
     for (int64_t i = 0; i < n; ++i) x[i] = x[i] / (1.0f + std::exp(-x[i]));
 }
 
-void softmax_row(float* x, int64_t n) {
-    float mx = x[0];
-    for (int64_t i = 1; i < n; ++i) mx = x[i] > mx ? x[i] : mx;
-    double sum = 0.0;
-    for (int64_t i = 0; i < n; ++i) {
-        x[i] = std::exp(x[i] - mx);
-        sum += x[i];
-    }
-    const float inv = static_cast<float>(1.0 / sum);
-    for (int64_t i = 0; i < n; ++i) x[i] *= inv;
-}
+void softmax_row(float* x, int64_t n) { softmax_inplace(x, n); }
 
 void add_inplace(float* y, const float* x, int64_t n) {
     for (int64_t i = 0; i < n; ++i) y[i] += x[i];

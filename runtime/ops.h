@@ -1,6 +1,7 @@
 // Row-wise building blocks shared by the stages: norms, activations, softmax, linear layers, embedding rows.
-// Written plainly; the heavy lifting (matrix products) goes through kernels/ matmul. Norm statistics are
-// accumulated in double so the f32 path stays close to the float64 reference.
+// The heavy lifting goes through kernels/: matmul for products; layer norm, GELU and softmax are the vectorised
+// kernels of kernels/vecops.h. Norm statistics are accumulated in double so the f32 path stays close to the
+// float64 reference.
 #pragma once
 #include <cstdint>
 #include <memory>

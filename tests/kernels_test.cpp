@@ -16,6 +16,7 @@
 
 #include "base/error.h"
 #include "kernels/kernels.h"
+#include "kernels/vecops.h"
 
 namespace {
 
@@ -509,6 +510,115 @@ TEST(PackedWeights, LayoutSizesAndErrors) {
     tp::WeightRef bad = w2.ref();
     bad.packed = pw.get();
     EXPECT_THROW(tp::matmul(x.data(), 1, 96, bad, nullptr, y.data(), 40, nullptr), tp::Error);
+}
+
+}  // namespace
+
+// ---- vector ops (kernels/vecops.h): every ISA against the plain reference ----
+
+namespace {
+
+TEST(VecOps, SoftmaxMatchesReferenceOnEveryIsa) {
+    IsaGuard guard;
+    std::mt19937 rng(21);
+    for (int64_t n : {int64_t(1), int64_t(3), int64_t(16), int64_t(17), int64_t(144), int64_t(1000)}) {
+        std::vector<float> x = randv(size_t(n), rng, 4.0f);
+        x[0] = -200.0f;  // far below the max: exp underflows to (nearly) zero
+        std::vector<float> ref = x;
+        tp::softmax_ref(ref.data(), n);
+        for (Isa isa : supported_isas()) {
+            tp::set_active_isa(isa);
+            std::vector<float> y = x;
+            tp::softmax_inplace(y.data(), n);
+            double sum = 0.0;
+            for (int64_t i = 0; i < n; ++i) {
+                sum += y[size_t(i)];
+                EXPECT_NEAR(y[size_t(i)], ref[size_t(i)], 4e-7 * ref[size_t(i)] + 1e-37)
+                    << tp::isa_name(isa) << " n=" << n << " i=" << i;
+            }
+            EXPECT_NEAR(sum, 1.0, 1e-5) << tp::isa_name(isa);
+            std::vector<float> y2 = x;
+            tp::softmax_inplace(y2.data(), n);
+            EXPECT_EQ(0, std::memcmp(y.data(), y2.data(), y.size() * 4)) << "not deterministic";
+        }
+    }
+}
+
+TEST(VecOps, GeluMatchesReferenceOnEveryIsa) {
+    IsaGuard guard;
+    std::vector<float> x;
+    for (float v = -12.0f; v <= 12.0f; v += 0.0137f) x.push_back(v);
+    x.push_back(0.0f);
+    x.push_back(-0.0f);
+    x.push_back(1e-30f);
+    std::vector<float> ref = x;
+    tp::gelu_erf_ref(ref.data(), int64_t(ref.size()));
+    for (size_t i = 0; i < x.size(); ++i)  // the reference itself is GELU within the erf approximation's error
+        ASSERT_NEAR(ref[i], 0.5 * x[i] * (1.0 + std::erf(x[i] / std::sqrt(2.0))), 5e-7 * std::fabs(x[i]) + 1e-7) << x[i];
+    for (Isa isa : supported_isas()) {
+        tp::set_active_isa(isa);
+        std::vector<float> y = x;
+        tp::gelu_erf_inplace(y.data(), int64_t(y.size()));
+        for (size_t i = 0; i < x.size(); ++i)  // the SIMD polynomials fuse multiply-adds: a few ulp apart
+            ASSERT_NEAR(y[i], ref[i], 5e-7 * std::fabs(x[i]) + 1e-12) << tp::isa_name(isa) << " x=" << x[i];
+    }
+}
+
+TEST(VecOps, LayerNormMatchesReferenceOnEveryIsa) {
+    IsaGuard guard;
+    std::mt19937 rng(22);
+    for (int64_t dim : {int64_t(1), int64_t(7), int64_t(16), int64_t(33), int64_t(256), int64_t(1030)}) {
+        const int64_t rows = 5;
+        std::vector<float> x = randv(size_t(rows * dim), rng, 3.0f), w = randv(size_t(dim), rng),
+                           b = randv(size_t(dim), rng);
+        for (float& v : x) v += 10.0f;  // a large mean: the two-pass variance must handle it
+        for (bool affine : {false, true}) {
+            std::vector<float> ref(x.size());
+            tp::layer_norm_rows_ref(x.data(), ref.data(), rows, dim, affine ? w.data() : nullptr,
+                                    affine ? b.data() : nullptr, 1e-5);
+            for (Isa isa : supported_isas()) {
+                tp::set_active_isa(isa);
+                std::vector<float> y = x;  // in place
+                tp::layer_norm_rows(y.data(), y.data(), rows, dim, affine ? w.data() : nullptr,
+                                    affine ? b.data() : nullptr, 1e-5);
+                for (size_t i = 0; i < y.size(); ++i)  // double statistics: at most one f32 rounding apart
+                    ASSERT_NEAR(y[i], ref[i], 1.2e-7 * std::fabs(ref[i]) + 1e-30)
+                        << tp::isa_name(isa) << " dim=" << dim << " i=" << i;
+            }
+        }
+    }
+}
+
+TEST(VecOps, DepthwiseConvMatchesReferenceOnEveryIsa) {
+    IsaGuard guard;
+    std::mt19937 rng(23);
+    for (const auto& s : std::vector<std::array<int, 3>>{{1, 1, 1}, {3, 2, 5}, {7, 7, 16}, {5, 6, 37}, {4, 3, 256}}) {
+        const int H = s[0], W = s[1], C = s[2];
+        const std::vector<float> x = randv(size_t(H) * W * C, rng), w = randv(size_t(C) * 9, rng),
+                                 b = randv(size_t(C), rng);
+        std::vector<float> ref(x.size());
+        tp::dwconv3x3_ref(x.data(), H, W, C, w.data(), b.data(), ref.data());
+        for (Isa isa : supported_isas()) {
+            tp::set_active_isa(isa);
+            std::vector<float> y(x.size(), kSentinel);
+            tp::dwconv3x3(x.data(), H, W, C, w.data(), b.data(), y.data());
+            for (int h = 0; h < H; ++h)
+                for (int v = 0; v < W; ++v)
+                    for (int c = 0; c < C; ++c) {
+                        double mag = std::fabs(b[size_t(c)]);
+                        for (int ky = 0; ky < 3; ++ky)
+                            for (int kx = 0; kx < 3; ++kx) {
+                                const int iy = h + ky - 1, ix = v + kx - 1;
+                                if (iy >= 0 && iy < H && ix >= 0 && ix < W)
+                                    mag += std::fabs(double(w[size_t(c) * 9 + ky * 3 + kx]) *
+                                                     x[(size_t(iy) * W + ix) * C + c]);
+                            }
+                        const size_t i = (size_t(h) * W + v) * C + c;
+                        ASSERT_NEAR(y[i], ref[i], 20 * 1.2e-7 * mag) << tp::isa_name(isa) << " " << H << "x" << W
+                                                                     << "x" << C << " at " << i;
+                    }
+        }
+    }
 }
 
 }  // namespace
