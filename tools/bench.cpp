@@ -11,6 +11,7 @@
 #include <thread>
 #include <vector>
 
+#include <time.h>
 #include <unistd.h>
 
 #include <nlohmann/json.hpp>
@@ -31,6 +32,14 @@ const char* kStages[] = {"preprocess", "vision", "selector", "encoder", "action"
 double stage(const tp::StageTimings& t, int i) {
     const double v[] = {t.preprocess, t.vision, t.selector, t.encoder, t.action, t.total};
     return v[i];
+}
+
+// CPU time of the whole process (all threads), in ms: unlike wall time it does not grow while other work on a
+// shared machine keeps our threads waiting for a core (it still includes their cache and memory contention).
+double process_cpu_ms() {
+    timespec t{};
+    clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &t);
+    return double(t.tv_sec) * 1e3 + double(t.tv_nsec) * 1e-6;
 }
 
 std::string cpu_model() {
@@ -127,8 +136,11 @@ int bench_main(int argc, char** argv) {
         tp::PolicyState state(*model, threads);
         for (int i = 0; i < warmup; ++i) tp::policy_predict(*model, state, obs, opt, r);
         std::vector<std::vector<double>> runs;
+        double cpu_ms = 0;
         for (int i = 0; i < steps; ++i) {
+            const double c0 = process_cpu_ms();
             tp::policy_predict(*model, state, obs, opt, r);
+            cpu_ms += process_cpu_ms() - c0;
             std::vector<double> row;
             for (int s = 0; s < 6; ++s) row.push_back(stage(r.timings, s));
             runs.push_back(row);
@@ -143,7 +155,8 @@ int bench_main(int argc, char** argv) {
             mean[kStages[s]] = sum / runs.size();
             min[kStages[s]] = mn;
         }
-        out["thinkproprio"].push_back({{"threads", threads}, {"mean_ms", mean}, {"min_ms", min}});
+        out["thinkproprio"].push_back(
+            {{"threads", threads}, {"mean_ms", mean}, {"min_ms", min}, {"cpu_ms_per_step", cpu_ms / steps}});
     }
     out["kept"] = r.kept.size();
     out["selector_fallback_rows"] = r.selector_fallback_rows;
@@ -209,6 +222,7 @@ int bench_main(int argc, char** argv) {
             }
             std::printf("\n");
         }
+        std::printf("  cpu time per step (all threads): %.1f ms\n", row["cpu_ms_per_step"].get<double>());
     }
     if (out.contains("reference")) {
         const auto& ra = out["reference"]["actions"];
