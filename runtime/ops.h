@@ -1,8 +1,10 @@
 // Row-wise building blocks shared by the stages: norms, activations, softmax, linear layers, embedding rows.
-// Written plainly; the heavy lifting (matrix products) goes through kernels/ matmul. Norm statistics are
-// accumulated in double so the f32 path stays close to the float64 reference.
+// The heavy lifting goes through kernels/: matmul for products; layer norm, GELU and softmax are the vectorised
+// kernels of kernels/vecops.h. Norm statistics are accumulated in double so the f32 path stays close to the
+// float64 reference.
 #pragma once
 #include <cstdint>
+#include <memory>
 #include <string>
 #include <vector>
 
@@ -18,6 +20,9 @@ struct Tensor {
     GGMLType type = GGMLType::F32;
     std::vector<int64_t> shape;
     const void* data = nullptr;
+    // The matrix in the kernels' panel layout, made once at model load (null: not pre-packed; matmul packs per
+    // call). Shared by the copies of this Tensor.
+    std::shared_ptr<const PackedWeights> packed;
 
     bool present() const { return data != nullptr; }
     int64_t numel() const;
