@@ -149,6 +149,7 @@ typedef struct {
     int selector_fallback_rows;  /* selector votes recomputed in double (not certified in f32) */
     int nfe;                     /* velocity evaluations of the sampler (one flow-transformer pass each) */
     double ms_preprocess, ms_vision, ms_selector, ms_encoder, ms_action, ms_total; /* stage wall times */
+    double ms_sampler;           /* the sampler's integration alone (part of ms_action) */
 } tp_result;
 tp_status tp_last_result(const tp_context* context, int observation, tp_result* result);
 

@@ -329,6 +329,7 @@ tp_status tp_last_result(const tp_context* ctx, int observation, tp_result* out)
     out->ms_encoder = r->timings.encoder;
     out->ms_action = r->timings.action;
     out->ms_total = r->timings.total;
+    out->ms_sampler = r->timings.sampler;
     return TP_OK;
 }
 

@@ -75,7 +75,8 @@ class _Result(ctypes.Structure):
                 ("n_kept_instruction_only", ctypes.c_int), ("n_kept_proprio_only", ctypes.c_int),
                 ("n_kept_both", ctypes.c_int), ("selector_fallback_rows", ctypes.c_int), ("nfe", ctypes.c_int),
                 ("ms_preprocess", ctypes.c_double), ("ms_vision", ctypes.c_double), ("ms_selector", ctypes.c_double),
-                ("ms_encoder", ctypes.c_double), ("ms_action", ctypes.c_double), ("ms_total", ctypes.c_double)]
+                ("ms_encoder", ctypes.c_double), ("ms_action", ctypes.c_double), ("ms_total", ctypes.c_double),
+                ("ms_sampler", ctypes.c_double)]
 
 
 # tp_index_list
@@ -224,7 +225,7 @@ class Result:
     """One observation's outcome: actions (act_window x action_dim float32, clamped), actions_preclamp, kept
     (dict: "union", "instruction", "proprio": int32 arrays of visual-token indices, static view first; the two
     branches are empty for a FLOWER-mode model), token_ids, proprio_ids, n_visual_tokens, n_encoder_tokens, nfe
-    (velocity evaluations of the sampler) and timings_ms (dict: preprocess, vision, selector, encoder, action, total)."""
+    (velocity evaluations of the sampler) and timings_ms (dict: preprocess, vision, selector, encoder, action, total, sampler)."""
 
     def __init__(self, **fields):
         self.__dict__.update(fields)
@@ -330,7 +331,8 @@ class Context:
                       n_visual_tokens=r.n_visual_tokens, n_encoder_tokens=r.n_encoder_tokens, nfe=r.nfe,
                       selector_fallback_rows=r.selector_fallback_rows,
                       timings_ms={"preprocess": r.ms_preprocess, "vision": r.ms_vision, "selector": r.ms_selector,
-                                  "encoder": r.ms_encoder, "action": r.ms_action, "total": r.ms_total})
+                                  "encoder": r.ms_encoder, "action": r.ms_action, "total": r.ms_total,
+                                  "sampler": r.ms_sampler})
 
     def predict(self, static, gripper, instruction, proprio, noise=None, seed=0):
         """One observation -> Result. static, gripper: H x W x 3 uint8 arrays (square; any view whose pixels are
