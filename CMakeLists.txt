@@ -155,3 +155,8 @@ find_program(TP_PYTHON3 python3 PATHS /usr/bin NO_DEFAULT_PATH)
 add_test(NAME python_module COMMAND ${TP_PYTHON3} ${CMAKE_SOURCE_DIR}/tests/python/test_thinkproprio.py)
 set_tests_properties(python_module PROPERTIES TIMEOUT 900 ENVIRONMENT
   "THINKPROPRIO_LIBRARY=$<TARGET_FILE:thinkproprio_shared>;TP_CLI=$<TARGET_FILE:thinkproprio>;TP_EXAMPLE_PREDICT=$<TARGET_FILE:tp_example_predict>;TP_SOURCE_DIR=${CMAKE_SOURCE_DIR};TP_TMP=${CMAKE_BINARY_DIR}/test-tmp")
+
+# The safety shield's Python side (python/thinkproprio/shield.py) against check-path --json (tests/python/test_shield.py).
+add_test(NAME python_shield COMMAND ${TP_PYTHON3} ${CMAKE_SOURCE_DIR}/tests/python/test_shield.py)
+set_tests_properties(python_shield PROPERTIES TIMEOUT 300 ENVIRONMENT
+  "THINKPROPRIO_LIBRARY=$<TARGET_FILE:thinkproprio_shared>;TP_CLI=$<TARGET_FILE:thinkproprio>;TP_SOURCE_DIR=${CMAKE_SOURCE_DIR};TP_TMP=${CMAKE_BINARY_DIR}/test-tmp")
