@@ -152,6 +152,9 @@ endforeach()
 # The Python module (python/thinkproprio) over the shared library, against the C example and the CLI. Debian's
 # /usr/bin/python3 with python3-numpy (scripts/install-deps.sh); the test binaries above build what it runs.
 find_program(TP_PYTHON3 python3 PATHS /usr/bin NO_DEFAULT_PATH)
+# scripts/bench_compare.py's decisions (skips, export checks, targets, tables) without running an engine.
+add_test(NAME bench_compare_logic COMMAND ${TP_PYTHON3} ${CMAKE_SOURCE_DIR}/tests/python/test_bench_compare.py)
+set_tests_properties(bench_compare_logic PROPERTIES TIMEOUT 60)
 add_test(NAME python_module COMMAND ${TP_PYTHON3} ${CMAKE_SOURCE_DIR}/tests/python/test_thinkproprio.py)
 set_tests_properties(python_module PROPERTIES TIMEOUT 900 ENVIRONMENT
   "THINKPROPRIO_LIBRARY=$<TARGET_FILE:thinkproprio_shared>;TP_CLI=$<TARGET_FILE:thinkproprio>;TP_EXAMPLE_PREDICT=$<TARGET_FILE:tp_example_predict>;TP_SOURCE_DIR=${CMAKE_SOURCE_DIR};TP_TMP=${CMAKE_BINARY_DIR}/test-tmp")

@@ -4,7 +4,7 @@ JOBS  ?= $(shell nproc)
 CMAKE_FLAGS ?= -DCMAKE_BUILD_TYPE=Release
 PREFIX ?= /usr/local
 
-.PHONY: all deps build test demo install clean full-size
+.PHONY: all deps build test demo install clean full-size bench-compare
 
 all: build
 
@@ -28,6 +28,13 @@ demo: build
 # Full-size (~0.95 B parameters) synth / convert / run with timings and peak RSS; slow, not part of `make test`.
 full-size: build
 	@bash scripts/full_size.sh $(BUILD)
+
+# thinkproprio f32 / bf16 / q8_0 / q4_0 against PyTorch fp32 / bf16 and ONNX Runtime on the full-size model, same
+# inputs and threads, plus each format's accuracy against f32 (scripts/bench_compare.py; docs/bench-compare.md;
+# README "Benchmark: make bench-compare"). Slow (minutes; the first run also converts and exports); not in `make test`.
+# BENCH_ARGS passes options, e.g. BENCH_ARGS="--threads 1 --steps 9".
+bench-compare: build
+	python3 scripts/bench_compare.py --build $(BUILD) $(BENCH_ARGS)
 
 clean:
 	rm -rf $(BUILD)

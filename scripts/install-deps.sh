@@ -14,7 +14,7 @@ packages=(
   libgtest-dev                       # unit tests
   nodejs npm                         # independent GGUF reader used by one test
   time                               # GNU time: wall time and peak RSS in `make full-size`
-  python3 python3-numpy              # the Python module's tests (python/thinkproprio, tests/python)
+  python3 python3-numpy              # the Python module's tests (python/thinkproprio, tests/python); scripts/bench_compare.py
 )
 
 missing=()

@@ -1,6 +1,9 @@
-// `thinkproprio bench`: per-stage timings of the control step for each thread count, with the machine's CPU flags
-// and the kernel ISA in use; with --reference, the project's PyTorch reference (tests/reference/time_reference.py)
-// is timed in the same run on the same inputs, and the ratios are printed per stage.
+// `thinkproprio bench`: per-stage timings of the control step for each thread count (mean, median, min), with the
+// machine's CPU flags, the kernel ISA in use, the stage work (tools/stage_work.h) and the process's peak RSS; with
+// --reference, the project's PyTorch reference (tests/reference/time_reference.py) is timed in the same run on the
+// same inputs, and the ratios are printed per stage. With --episode, the timed steps are the episodes' recorded
+// observations (one run each), and --json lists every observation's actions and kept tokens (the accuracy part of
+// `make bench-compare` compares formats with them).
 #include <algorithm>
 #include <cstdio>
 #include <cstdlib>
@@ -16,16 +19,18 @@
 
 #include <nlohmann/json.hpp>
 
+#include "analysis/episode.h"
+#include "analysis/image_file.h"
 #include "analysis/results.h"
 #include "base/error.h"
 #include "kernels/kernels.h"
-#include "analysis/image_file.h"
 #include "runtime/image.h"
 #include "runtime/model.h"
 #include "runtime/policy.h"
 #include "runtime/samplers/sampler.h"
 #include "tools/command.h"
 #include "tools/sampler_cli.h"
+#include "tools/stage_work.h"
 
 namespace {
 
@@ -68,6 +73,20 @@ std::vector<int> parse_int_list(const std::string& text, const char* what) {
     return out;
 }
 
+double peak_rss_mib() {  // VmHWM: the process's peak resident set so far
+    std::ifstream f("/proc/self/status");
+    std::string line;
+    while (std::getline(f, line))
+        if (line.rfind("VmHWM:", 0) == 0) return std::strtod(line.c_str() + 6, nullptr) / 1024.0;
+    return 0;
+}
+
+double median(std::vector<double> v) {
+    std::sort(v.begin(), v.end());
+    const size_t n = v.size();
+    return n == 0 ? 0 : (n % 2 ? v[n / 2] : 0.5 * (v[n / 2 - 1] + v[n / 2]));
+}
+
 std::string shell_quote(const std::string& s) {
     std::string q = "'";
     for (char c : s) q += c == '\'' ? std::string("'\\''") : std::string(1, c);
@@ -78,9 +97,9 @@ int bench_main(int argc, char** argv) {
     CLI::App app("Time the control step per stage for each thread count; optionally the PyTorch reference too.",
                  "thinkproprio bench");
     std::string model_path, threads_text = "1,2", static_path, gripper_path, reference, python = "/usr/bin/python3";
-    std::string sampler;
     std::string instruction = "push the red block to the left";
     std::string proprio_text = "0.02,-0.01,0.05,3.14,0.0,1.57,0.06,0.0,-0.48,0.0,-1.99,-0.02,1.5,0.79,1.0";
+    std::string sampler;
     int steps = 3, warmup = 1, image_size = 0;
     bool json = false;
     const std::string demo = std::string(THINKPROPRIO_SOURCE_DIR) + "/tests/data/demo/";
@@ -102,8 +121,22 @@ int bench_main(int argc, char** argv) {
                    "on the same inputs, noise and thread counts, and print the ratios")
         ->check(CLI::ExistingFile);
     app.add_option("--python", python, "python with torch for --reference (default /usr/bin/python3)");
+    std::vector<std::string> episode_dirs;
+    int episode_stride = 1, max_observations = 0;
+    app.add_option("--episode", episode_dirs,
+                   "time the recorded observations of this episode folder instead (repeatable; docs/episodes.md): "
+                   "one run per observation, noise from the step's documented seed")
+        ->check(CLI::ExistingDirectory);
+    app.add_option("--episode-stride", episode_stride, "use every K-th step of each episode (default 1)")
+        ->check(CLI::Range(1, 100000));
+    app.add_option("--max-observations", max_observations, "at most N observations over all episodes (0 = all)")
+        ->check(CLI::Range(0, 1000000));
     app.add_flag("--json", json, "print one JSON object");
     tp_cli::parse_or_exit(app, argc, argv);
+    if (!episode_dirs.empty() && !reference.empty()) {
+        std::fprintf(stderr, "%s: --reference times one observation; drop --episode (see --help)\n", app.get_name().c_str());
+        return 2;
+    }
     std::vector<int> thread_counts;
     try {
         thread_counts = parse_int_list(threads_text, "--threads");
@@ -132,6 +165,25 @@ int bench_main(int argc, char** argv) {
     opt.image_size = image_size;
     opt.sampler = tp_cli::sampler_option(app, sampler);
 
+    // The recorded observations (--episode): every episode read and checked before anything runs.
+    struct Recorded {
+        size_t episode;
+        int step;
+        tp::EpisodeFrame frame;
+        tp::Observation obs;
+    };
+    std::vector<tp::Episode> episodes;
+    std::vector<Recorded> recorded;
+    for (const std::string& dir : episode_dirs) {
+        episodes.push_back(tp::read_episode(dir));
+        tp::check_episode_for_model(episodes.back(), *model);
+        for (int step = 0; step < episodes.back().n_steps(); step += episode_stride)
+            if (!max_observations || static_cast<int>(recorded.size()) < max_observations)
+                recorded.push_back({episodes.size() - 1, step, tp::load_episode_frame(episodes.back(), step), {}});
+    }
+    for (Recorded& rec : recorded)  // the views point into rec.frame: set once the vector no longer moves
+        rec.obs = tp::episode_observation(episodes[rec.episode], rec.step, rec.frame, *model);
+
     nlohmann::json out;
     out["machine"] = {{"cpu", cpu_model()}, {"cpu_flags", tp::cpu_features().describe()},
                       {"kernels", tp::isa_name(tp::active_isa())}};
@@ -139,39 +191,87 @@ int bench_main(int argc, char** argv) {
     out["steps"] = steps;
     out["warmup"] = warmup;
     tp::PolicyResult r;
-    for (int threads : thread_counts) {
+    const int image_px = image_size ? image_size : c.image_size;
+    std::vector<float> first_actions;
+    bool deterministic = true;
+    nlohmann::json work_json;
+    for (size_t ti = 0; ti < thread_counts.size(); ++ti) {
+        const int threads = thread_counts[ti];
         tp::PolicyState state(*model, threads);
-        for (int i = 0; i < warmup; ++i) tp::policy_predict(*model, state, obs, opt, r);
+        const tp::Observation& first_obs = recorded.empty() ? obs : recorded[0].obs;
+        for (int i = 0; i < warmup; ++i) tp::policy_predict(*model, state, first_obs, opt, r);
         std::vector<std::vector<double>> runs;
+        std::vector<float> all_actions;
+        const int n_runs = recorded.empty() ? steps : static_cast<int>(recorded.size());
+        tp_cli::StepWork work_mean;
         double cpu_ms = 0;
-        for (int i = 0; i < steps; ++i) {
+        for (int i = 0; i < n_runs; ++i) {
             const double c0 = process_cpu_ms();
-            tp::policy_predict(*model, state, obs, opt, r);
+            tp::policy_predict(*model, state, recorded.empty() ? obs : recorded[i].obs, opt, r);
             cpu_ms += process_cpu_ms() - c0;
             std::vector<double> row;
             for (int s = 0; s < kNumStages; ++s) row.push_back(stage(r.timings, s));
             runs.push_back(row);
+            all_actions.insert(all_actions.end(), r.actions.begin(), r.actions.end());
+            if (ti == 0) {
+                // The work of the runs' mean step: FLOPs averaged (token counts differ between observations),
+                // the weight bytes the same for every run.
+                const tp_cli::StepWork w = tp_cli::step_work(*model, r, image_px);
+                const double flop_sum[] = {work_mean.vision.flop, work_mean.selector.flop, work_mean.encoder.flop,
+                                           work_mean.action.flop};
+                work_mean = w;
+                work_mean.vision.flop = flop_sum[0] + w.vision.flop / n_runs;
+                work_mean.selector.flop = flop_sum[1] + w.selector.flop / n_runs;
+                work_mean.encoder.flop = flop_sum[2] + w.encoder.flop / n_runs;
+                work_mean.action.flop = flop_sum[3] + w.action.flop / n_runs;
+                if (!recorded.empty())
+                    out["observations"].push_back({{"episode", episodes[recorded[i].episode].name},
+                                                   {"step", recorded[i].step},
+                                                   {"kept", r.kept},
+                                                   {"kept_lang", r.kept_lang},
+                                                   {"kept_prop", r.kept_prop},
+                                                   {"n_encoder_tokens", r.n_encoder_tokens},
+                                                   {"selector_fallback_rows", r.selector_fallback_rows},
+                                                   {"actions", r.actions},
+                                                   {"actions_preclamp", r.actions_preclamp}});
+            }
         }
-        nlohmann::json mean, min;
+        if (ti == 0)
+            work_json = tp_cli::to_json(work_mean);
+        if (ti == 0)
+            first_actions = all_actions;
+        else if (all_actions != first_actions)
+            deterministic = false;
+        nlohmann::json mean, med, min;
         for (int s = 0; s < kNumStages; ++s) {
             double sum = 0, mn = 1e300;
+            std::vector<double> col;
             for (auto& row : runs) {
                 sum += row[s];
                 mn = std::min(mn, row[s]);
+                col.push_back(row[s]);
             }
             mean[kStages[s]] = sum / runs.size();
+            med[kStages[s]] = median(col);
             min[kStages[s]] = mn;
         }
-        out["thinkproprio"].push_back(
-            {{"threads", threads}, {"mean_ms", mean}, {"min_ms", min}, {"cpu_ms_per_step", cpu_ms / steps}});
+        out["thinkproprio"].push_back({{"threads", threads}, {"runs", runs.size()}, {"mean_ms", mean},
+                                       {"median_ms", med}, {"min_ms", min}, {"cpu_ms_per_step", cpu_ms / n_runs}});
     }
     out["sampler"] = r.sampler;
     out["nfe"] = r.sampler_stats.nfe;
     out["sampler_stats"] = tp::sampler_stats_json(r.sampler_stats);
+    out["work"] = work_json;
+    out["actions_equal_over_thread_counts"] = deterministic;
     out["kept"] = r.kept.size();
     out["selector_fallback_rows"] = r.selector_fallback_rows;
     out["n_visual_tokens"] = r.n_visual_tokens;
+    out["n_encoder_tokens"] = r.n_encoder_tokens;
     out["actions"] = r.actions;
+    out["peak_rss_mib"] = peak_rss_mib();
+    if (recorded.empty())  // the inputs, so a peer can run exactly this observation
+        out["inputs"] = {{"static", static_path}, {"gripper", gripper_path}, {"instruction", instruction},
+                         {"proprio", proprio_text}, {"token_ids", r.token_ids}, {"noise", noise}};
 
     if (!reference.empty()) {
         if (!(tp::resolve_sampler_spec(opt.sampler, c.num_sampling_steps) ==
@@ -216,12 +316,18 @@ int bench_main(int argc, char** argv) {
     std::printf("machine: %s, %u cores; CPU flags: %s; kernels: %s\n", cpu_model().c_str(),
                 std::max(1u, std::thread::hardware_concurrency()), tp::cpu_features().describe().c_str(),
                 tp::isa_name(tp::active_isa()));
-    std::printf("model: %s (%s mode), %d steps after %d warm-up, %zu of %d visual tokens kept\n", model_path.c_str(),
-                model->has_selector() ? "ThinkProprio" : "FLOWER", steps, warmup, r.kept.size(), r.n_visual_tokens);
+    if (recorded.empty())
+        std::printf("model: %s (%s mode), %d steps after %d warm-up, %zu of %d visual tokens kept\n", model_path.c_str(),
+                    model->has_selector() ? "ThinkProprio" : "FLOWER", steps, warmup, r.kept.size(), r.n_visual_tokens);
+    else
+        std::printf("model: %s (%s mode), %zu recorded observations of %zu episode(s) after %d warm-up\n",
+                    model_path.c_str(), model->has_selector() ? "ThinkProprio" : "FLOWER", recorded.size(),
+                    episodes.size(), warmup);
     std::printf("sampler: %s, %ld velocity evaluations per step\n", r.sampler.c_str(), r.sampler_stats.nfe);
+    const auto& wk = out["work"];
     for (const auto& row : out["thinkproprio"]) {
         const int threads = row["threads"];
-        std::printf("\nthreads %d           mean ms     min ms", threads);
+        std::printf("\nthreads %d           mean ms  median ms     min ms  GFLOP/s", threads);
         const nlohmann::json* ref_mean = nullptr;
         if (out.contains("reference"))
             for (const auto& rr : out["reference"]["results"])
@@ -229,8 +335,13 @@ int bench_main(int argc, char** argv) {
         if (ref_mean) std::printf("   PyTorch ms   PyTorch / ours");
         std::printf("\n");
         for (const char* s : kStages) {
-            const double m = row["mean_ms"][s], mn = row["min_ms"][s];
-            std::printf("  %-12s %10.1f %10.1f", s, m, mn);
+            const double m = row["mean_ms"][s], md = row["median_ms"][s], mn = row["min_ms"][s];
+            std::printf("  %-12s %10.1f %10.1f %10.1f", s, m, md, mn);
+            const std::string key = s;
+            if (wk.contains(key) && md > 0)
+                std::printf(" %8.1f", wk[key]["flop"].get<double>() / (md * 1e6));
+            else
+                std::printf("         ");
             if (ref_mean && ref_mean->contains(s)) {
                 const double p = (*ref_mean)[s];
                 std::printf(" %12.1f %16.2f", p, m > 0 ? p / m : 0.0);
@@ -239,6 +350,12 @@ int bench_main(int argc, char** argv) {
         }
         std::printf("  cpu time per step (all threads): %.1f ms\n", row["cpu_ms_per_step"].get<double>());
     }
+    std::printf("\nwork per step (tools/stage_work.h): vision %.1f GFLOP, selector %.3f, encoder %.1f, action %.1f; "
+                "action-head weights streamed per chunk %.0f MB (%.0f MB at f32); peak RSS %.0f MiB\n",
+                wk["vision"]["flop"].get<double>() * 1e-9, wk["selector"]["flop"].get<double>() * 1e-9,
+                wk["encoder"]["flop"].get<double>() * 1e-9, wk["action"]["flop"].get<double>() * 1e-9,
+                wk["action_streamed_bytes"].get<double>() * 1e-6, wk["action_streamed_bytes_f32"].get<double>() * 1e-6,
+                out["peak_rss_mib"].get<double>());
     if (out.contains("reference")) {
         const auto& ra = out["reference"]["actions"];
         double d = 0;

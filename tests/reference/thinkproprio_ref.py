@@ -77,28 +77,33 @@ def make_config(raw):
 # checkpoint loading
 # ---------------------------------------------------------------------------------------------
 def _read_safetensors(path):
-    with open(path, "rb") as f:
-        data = f.read()
-    (hlen,) = struct.unpack("<Q", data[:8])
-    header = json.loads(data[8:8 + hlen].decode("utf-8"))
-    base = 8 + hlen
-    meta = header.pop("__metadata__", None) or {}
+    # Tensor by tensor straight from the file (np.fromfile), so the peak memory is the tensors themselves, not the
+    # whole file plus copies.
+    sizes = {"F32": 4, "F16": 2, "BF16": 2, "F64": 8}
     out = {}
-    for name, info in header.items():
-        dtype, shape, (b, e) = info["dtype"], info["shape"], info["data_offsets"]
-        buf = data[base + b:base + e]
-        if dtype == "F32":
-            arr = np.frombuffer(buf, dtype="<f4")
-        elif dtype == "F16":
-            arr = np.frombuffer(buf, dtype="<f2").astype(np.float32)
-        elif dtype == "BF16":
-            u16 = np.frombuffer(buf, dtype="<u2").astype(np.uint32)
-            arr = (u16 << 16).view(np.float32)
-        elif dtype == "F64":
-            arr = np.frombuffer(buf, dtype="<f8")
-        else:
-            raise ValueError("unsupported safetensors dtype %s for %s" % (dtype, name))
-        out[name] = torch.from_numpy(np.array(arr).reshape(shape))
+    with open(path, "rb") as f:
+        (hlen,) = struct.unpack("<Q", f.read(8))
+        header = json.loads(f.read(hlen).decode("utf-8"))
+        base = 8 + hlen
+        meta = header.pop("__metadata__", None) or {}
+        for name, info in header.items():
+            dtype, shape, (b, e) = info["dtype"], info["shape"], info["data_offsets"]
+            if dtype not in sizes:
+                raise ValueError("unsupported safetensors dtype %s for %s" % (dtype, name))
+            n = (e - b) // sizes[dtype]
+            f.seek(base + b)
+            if dtype == "F32":
+                arr = np.fromfile(f, dtype="<f4", count=n)
+            elif dtype == "F16":
+                arr = np.fromfile(f, dtype="<f2", count=n).astype(np.float32)
+            elif dtype == "BF16":
+                u16 = np.fromfile(f, dtype="<u2", count=n).astype(np.uint32)
+                arr = (u16 << 16).view(np.float32)
+            else:
+                arr = np.fromfile(f, dtype="<f8", count=n)
+            if arr.size != n:
+                raise ValueError("%s: tensor %s is cut short" % (path, name))
+            out[name] = torch.from_numpy(arr.reshape(shape))
     return out, meta
 
 

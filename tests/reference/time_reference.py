@@ -1,5 +1,7 @@
 #!/usr/bin/env python3
-"""Per-stage wall-clock timing of ONE control step of thinkproprio_ref.py (float32 by default).
+"""Per-stage wall-clock timing of ONE control step of thinkproprio_ref.py (float32 by default; --dtype bfloat16 casts
+every tensor to bfloat16, so torch 1.13 runs the matrix products through oneDNN's bf16 kernels, while the selector
+still runs in float32 on float32 copies of its inputs so that it keeps the same tokens).
 
 Standalone benchmark helper; it does not change the reference.  The stages mirror ThinkProprioRef.run():
   preprocess : pixel normalisation of both views (the reference does it in float64, then casts),
@@ -73,7 +75,10 @@ def timed_step(m, s_u8, g_u8, token_ids, proprio, noise, kv_cache=False):
         seq = torch.cat([Hv, ef[None], Hl], dim=0)
     else:
         Hq = shared[torch.tensor(pids, dtype=torch.long)]
-        sel = m.selector(Hv, Hl, Hq)
+        if m.dtype == torch.bfloat16:
+            sel = m.selector(Hv.float(), Hl.float(), Hq.float())
+        else:
+            sel = m.selector(Hv, Hl, Hq)
         kept = sel["kept"]
         K = torch.tensor(kept, dtype=torch.long)
         ctx_tok = m.ctx_token(Hv)
@@ -133,7 +138,7 @@ def main(argv=None):
     ap.add_argument("--proprio", default=DEFAULT_PROPRIO)
     ap.add_argument("--noise-seed", type=int, default=0)
     ap.add_argument("--noise", help="comma-separated act_window x action_dim initial z (overrides --noise-seed)")
-    ap.add_argument("--dtype", default="float32", choices=["float32", "float64"])
+    ap.add_argument("--dtype", default="float32", choices=["float32", "float64", "bfloat16"])
     ap.add_argument("--threads", default="2,1", help="comma-separated torch.set_num_threads values")
     ap.add_argument("--steps", type=int, default=3, help="timed steps per thread count (mean reported)")
     ap.add_argument("--warmup", type=int, default=1)
@@ -198,9 +203,9 @@ def main(argv=None):
                         first_actions = actions
                         info["kept"] = None if kept is None else kept.tolist()
                         info["n_encoder_tokens"] = n_enc
-                        info["actions"] = actions.tolist()
+                        info["actions"] = actions.float().tolist()
                     else:
-                        d = float((actions - first_actions).abs().max())
+                        d = float((actions.float() - first_actions.float()).abs().max())
                         if d != 0.0:
                             print("  note: actions differ from the first run by %.3g" % d, flush=True)
                 ref.linear = _orig_linear
