@@ -7,6 +7,7 @@
 #include <map>
 
 #include "base/error.h"
+#include "formats/text_file.h"
 
 namespace tp {
 namespace {
@@ -294,12 +295,7 @@ nlohmann::ordered_json selection_stats_json(const SelectionStats& st) {
 std::string selection_stats_csv(const SelectionStats& st) {
     std::string s = "table,episode,row,set,n,mean,std,min,max,random_iou\n";
     auto num = [](double v) { return fmt("%.17g", v); };
-    auto quote = [](const std::string& x) {  // RFC 4180
-        if (x.find_first_of(",\"\n") == std::string::npos) return x;
-        std::string q = "\"";
-        for (char c : x) q += c == '"' ? std::string("\"\"") : std::string(1, c);
-        return q + "\"";
-    };
+    auto quote = [](const std::string& x) { return csv_field(x); };
     auto summary_cells = [&](const Summary& x) {
         return std::to_string(x.n) + "," + num(x.mean) + "," + num(x.std) + "," + num(x.min) + "," + num(x.max);
     };

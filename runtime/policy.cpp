@@ -89,6 +89,7 @@ void policy_encode(const Model& m, PolicyState& st, const Observation& obs, cons
     if (keep) {
         out.pixel_static.assign(st.pixels.begin(), st.pixels.begin() + view_pixels);
         out.davit_static.assign(st.grid_tokens.begin(), st.grid_tokens.begin() + grid_floats);
+        out.davit_gripper.assign(st.grid_tokens.begin() + grid_floats, st.grid_tokens.begin() + 2 * grid_floats);
         out.davit_grid = gh;
     }
     const int tokens_per_view = 1 + gh * gw;

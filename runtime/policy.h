@@ -69,7 +69,7 @@ struct PolicyResult {
     std::string sampler;           // the spec that ran, canonical ("euler:4")
     SamplerStats sampler_stats;    // NFE, steps, failed steps, wall time
     // intermediates (keep_intermediates)
-    std::vector<float> noise, pixel_static, davit_static, visual_tokens, context_token, encoder_input,
+    std::vector<float> noise, pixel_static, davit_static, davit_gripper, visual_tokens, context_token, encoder_input,
         encoder_output, context;
     std::vector<int> selector_lang_argmax, selector_prop_argmax;
     std::vector<std::vector<float>> velocities;  // every velocity evaluation, in call order

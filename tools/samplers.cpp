@@ -16,6 +16,8 @@
 #include <nlohmann/json.hpp>
 
 #include "formats/atomic_file.h"
+#include "formats/text_file.h"
+#include "analysis/deviation.h"
 #include "analysis/episode.h"
 #include "base/error.h"
 #include "runtime/model.h"
@@ -46,9 +48,7 @@ struct Row {
     std::string name;
     // sums over observations
     double nfe = 0, ms = 0, steps = 0, failed = 0;
-    double max_pre = 0, sum_pre = 0, max_clamped = 0, sum_clamped = 0;
-    long n_values = 0;
-    int differs = 0;  // observations whose clamped chunk differs from the reference's by > kActionTolerance
+    tp::ActionDeviation dev;  // n_chunks_over: observations whose clamped chunk is off by > kActionTolerance
 };
 
 void accumulate(Row& row, const tp::PolicyResult& r, const tp::PolicyResult& ref) {
@@ -56,18 +56,7 @@ void accumulate(Row& row, const tp::PolicyResult& r, const tp::PolicyResult& ref
     row.ms += r.sampler_stats.wall_ms;
     row.steps += r.sampler_stats.steps;
     row.failed += r.sampler_stats.failed_steps;
-    double chunk_max = 0;
-    for (size_t i = 0; i < r.actions.size(); ++i) {
-        const double dp = std::fabs(double(r.actions_preclamp[i]) - double(ref.actions_preclamp[i]));
-        const double dc = std::fabs(double(r.actions[i]) - double(ref.actions[i]));
-        row.max_pre = std::max(row.max_pre, dp);
-        row.sum_pre += dp;
-        row.max_clamped = std::max(row.max_clamped, dc);
-        row.sum_clamped += dc;
-        chunk_max = std::max(chunk_max, dc);
-    }
-    row.n_values += static_cast<long>(r.actions.size());
-    if (chunk_max > kActionTolerance) ++row.differs;
+    row.dev.add(r.actions_preclamp, r.actions, ref.actions_preclamp, ref.actions, kActionTolerance);
 }
 
 // The method part of a spec ("rk4", "cvode-bdf", "arkode-fixed:ZONNEVELD_5_3_4"): one plot line each.
@@ -76,13 +65,6 @@ std::string family(const std::string& spec_text) {
     const std::string method = spec_text.substr(0, c);
     if (method == "arkode-fixed") return spec_text.substr(0, spec_text.rfind(':'));
     return method;
-}
-
-std::string csv_escape(const std::string& s) {
-    if (s.find_first_of(",\"\n") == std::string::npos) return s;
-    std::string q = "\"";
-    for (char c : s) q += c == '"' ? std::string("\"\"") : std::string(1, c);
-    return q + "\"";
 }
 
 int samplers_main(int argc, char** argv) {
@@ -196,11 +178,11 @@ int samplers_main(int argc, char** argv) {
                               {"ms_per_nfe", row.nfe > 0 ? row.ms / row.nfe : 0.0},
                               {"steps", row.steps / n_obs},
                               {"failed_steps", row.failed / n_obs},
-                              {"max_abs_preclamp", row.max_pre},
-                              {"mean_abs_preclamp", row.sum_pre / std::max(1L, row.n_values)},
-                              {"max_abs_clamped", row.max_clamped},
-                              {"mean_abs_clamped", row.sum_clamped / std::max(1L, row.n_values)},
-                              {"differs_1e-3", row.differs}};
+                              {"max_abs_preclamp", row.dev.max_pre},
+                              {"mean_abs_preclamp", row.dev.mean_pre()},
+                              {"max_abs_clamped", row.dev.max_clamped},
+                              {"mean_abs_clamped", row.dev.mean_clamped()},
+                              {"differs_1e-3", row.dev.n_chunks_over}};
     };
 
     if (!csv_path.empty()) {
@@ -214,10 +196,10 @@ int samplers_main(int argc, char** argv) {
              }()) {
             std::snprintf(buf, sizeof buf, ",%.6g,%.6g,%.6g,%.6g,%.6g,%.6e,%.6e,%.6e,%.6e,%d,%d\n", row->nfe / n_obs,
                           row->ms / n_obs, row->nfe > 0 ? row->ms / row->nfe : 0.0, row->steps / n_obs,
-                          row->failed / n_obs, row->max_pre, row->sum_pre / std::max(1L, row->n_values),
-                          row->max_clamped, row->sum_clamped / std::max(1L, row->n_values), row->differs,
+                          row->failed / n_obs, row->dev.max_pre, row->dev.mean_pre(),
+                          row->dev.max_clamped, row->dev.mean_clamped(), row->dev.n_chunks_over,
                           n_samples);
-            csv += csv_escape(row->name) + buf;
+            csv += tp::csv_field(row->name) + buf;
         }
         tp::AtomicFile f(csv_path);
         f.write(csv.data(), csv.size());
@@ -238,9 +220,9 @@ int samplers_main(int argc, char** argv) {
                 plot.series.push_back({fam, {}, {}});
             }
             plot.series[index[fam]].x.push_back(row.nfe / n_obs);
-            plot.series[index[fam]].y.push_back(row.max_pre);
+            plot.series[index[fam]].y.push_back(row.dev.max_pre);
             if (row.name == "euler:" + std::to_string(c.num_sampling_steps))
-                plot.highlights.push_back({row.nfe / n_obs, row.max_pre, "FLOWER default " + row.name});
+                plot.highlights.push_back({row.nfe / n_obs, row.dev.max_pre, "FLOWER default " + row.name});
         }
         tp_cli::write_loglog_png(plot, plot_path);
     }
@@ -266,12 +248,12 @@ int samplers_main(int argc, char** argv) {
     std::printf("%-32s %8s %10s %8s %11s %11s %11s %11s %8s\n", "sampler", "NFE", "ms/chunk", "ms/NFE", "max pre",
                 "mean pre", "max clamp", "mean clamp", "differs");
     for (const Row& row : rows) {
-        const std::string differs = n_samples == 1 ? (row.differs ? "yes" : "no")
-                                                   : std::to_string(row.differs) + "/" + std::to_string(n_samples);
+        const std::string differs = n_samples == 1 ? (row.dev.n_chunks_over ? "yes" : "no")
+                                                   : std::to_string(row.dev.n_chunks_over) + "/" + std::to_string(n_samples);
         std::printf("%-32s %8.1f %10.2f %8.3f %11.3e %11.3e %11.3e %11.3e %8s\n", row.name.c_str(), row.nfe / n_obs,
-                    row.ms / n_obs, row.nfe > 0 ? row.ms / row.nfe : 0.0, row.max_pre,
-                    row.sum_pre / std::max(1L, row.n_values), row.max_clamped,
-                    row.sum_clamped / std::max(1L, row.n_values), differs.c_str());
+                    row.ms / n_obs, row.nfe > 0 ? row.ms / row.nfe : 0.0, row.dev.max_pre,
+                    row.dev.mean_pre(), row.dev.max_clamped,
+                    row.dev.mean_clamped(), differs.c_str());
     }
     if (!csv_path.empty()) std::printf("wrote %s\n", csv_path.c_str());
     if (!plot_path.empty()) std::printf("wrote %s\n", plot_path.c_str());
