@@ -32,6 +32,7 @@ add_compile_options(-Wall -Wextra -Wno-unused-parameter)
 
 # ISA flags by file-name suffix, for any source of any folder: foo_avx512bf16.cpp gets TP_ISA_FLAGS_avx512bf16.
 # A file gets exactly the instructions its suffix names, so nothing outside what its dispatch check tests for.
+set(TP_ISA_FLAGS_sse42      -msse4.2)
 set(TP_ISA_FLAGS_avx2       -mavx2 -mfma -mf16c)
 set(TP_ISA_FLAGS_avx512     ${TP_ISA_FLAGS_avx2} -mavx512f -mavx512bw -mavx512vl -mavx512dq)
 set(TP_ISA_FLAGS_avx512bf16 ${TP_ISA_FLAGS_avx512} -mavx512bf16)

@@ -19,6 +19,7 @@
 
 #include "base/error.h"
 #include "converter/name_table.h"
+#include "converter/output_check.h"
 #include "converter/precompute.h"
 #include "converter/tokenizer_import.h"
 #include "formats/checkpoint.h"
@@ -229,14 +230,6 @@ private:
     std::FILE* f_;
     ConvertReport& rep_;
 };
-
-// Fails before the (long) conversion when the output cannot be written.
-void check_output_folder(const std::string& output) {
-    std::filesystem::path parent = std::filesystem::path(output).parent_path();
-    if (parent.empty()) parent = ".";
-    if (!std::filesystem::is_directory(parent) || ::access(parent.c_str(), W_OK) != 0)
-        fail("--out ", output, ": folder ", parent.string(), " does not exist or is not writable");
-}
 
 // The source tensors under their canonical names (steps 1 and 2). Points into `ck` / `ema_named`.
 struct SourceTensors {
@@ -652,7 +645,18 @@ ConvertReport convert_checkpoint(const ConvertOptions& opt, std::FILE* log_file)
     if (opt.input.empty()) fail("convert: no input checkpoint");
     if (opt.output.empty()) fail("convert: no --out file");
     const std::string& file = opt.input;
-    check_output_folder(opt.output);
+    // fail before the (long) conversion when the output cannot or must not be written
+    check_convert_output(opt.output,
+                         {{"checkpoint", file},
+                          {"config sidecar", file + ".config.json"},
+                          {"--config", opt.config_path},
+                          {"--stats", opt.stats_path},
+                          {"--tokenizer", opt.tokenizer_path.empty()
+                                              ? (std::filesystem::path(file).parent_path() / "tokenizer.json").string()
+                                              : opt.tokenizer_path},
+                          {"--map", opt.map_path},
+                          {"--motion", opt.motion_path}},
+                         opt.force);
 
     // 1-2. the checkpoint's tensors under canonical names
     SourceTensors src;

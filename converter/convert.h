@@ -42,6 +42,7 @@ struct ConvertOptions {
     // PyTorch pickles naming a global outside the allow-list: keep them inert and drop what they build (with a
     // warning) instead of failing. Nothing from the checkpoint is ever called either way.
     bool allow_unknown_pickle_globals = false;
+    bool force = false;          // overwrite an existing --out file that is not a GGUF (never an input)
     bool quiet = false;          // no output but errors
     bool verbose = false;        // one line per converted tensor
     bool progress = false;       // progress bar on stderr (the CLI sets it when stderr is a terminal)

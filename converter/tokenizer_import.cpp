@@ -46,6 +46,14 @@ bool get_bool(const json& obj, const char* key, bool dflt, const std::string& pa
     return it->get<bool>();
 }
 
+// A string field: "" when absent or null; anything else but a string is an error naming the key.
+std::string get_string(const json& obj, const char* key, const std::string& path, const std::string& where) {
+    auto it = obj.find(key);
+    if (it == obj.end() || it->is_null()) return std::string();
+    if (!it->is_string()) fail(path, ": ", where, ".", key, " must be a string, got ", short_json(*it));
+    return it->get<std::string>();
+}
+
 // ["<s>", 0] of RobertaProcessing's cls / sep.
 uint32_t special_pair(const json& pp, const char* key, const std::string& path) {
     auto it = pp.find(key);
@@ -56,9 +64,8 @@ uint32_t special_pair(const json& pp, const char* key, const std::string& path) 
     return (*it)[1].get<uint32_t>();
 }
 
-}  // namespace
-
-TokenizerData import_florence_tokenizer(const std::string& path, int vocab_rows) {
+// The whole import; import_florence_tokenizer names the file in what this does not name itself.
+TokenizerData import_florence_tokenizer_json(const std::string& path, int vocab_rows) {
     namespace fs = std::filesystem;
     std::error_code ec;
     if (!fs::is_regular_file(path, ec)) {
@@ -83,8 +90,9 @@ TokenizerData import_florence_tokenizer(const std::string& path, int vocab_rows)
     auto mit = j.find("model");
     if (mit == j.end() || !mit->is_object()) fail(path, ": no \"model\" object");
     const json& model = *mit;
-    std::string type = model.value("type", std::string());
-    if (type.empty() && model.contains("merges")) type = "BPE";  // very old files have no "type"
+    const bool has_type = model.contains("type") && !model["type"].is_null();
+    std::string type = get_string(model, "type", path, "model");
+    if (!has_type && model.contains("merges")) type = "BPE";  // very old files have no "type"
     if (type != "BPE") fail(path, ": model.type is \"", type, "\"; only byte-level \"BPE\" is supported");
     if (!is_null_or(model, "dropout", json(0.0)) && !is_null_or(model, "dropout", json(0)))
         fail(path, ": model.dropout ", short_json(model["dropout"]), " is not supported (inference needs none)");
@@ -98,7 +106,7 @@ TokenizerData import_florence_tokenizer(const std::string& path, int vocab_rows)
         fail(path, ": normalizer ", short_json(j["normalizer"]), " is not supported (Florence-2 has none)");
     {
         auto it = j.find("pre_tokenizer");
-        if (it == j.end() || !it->is_object() || it->value("type", std::string()) != "ByteLevel")
+        if (it == j.end() || !it->is_object() || get_string(*it, "type", path, "pre_tokenizer") != "ByteLevel")
             fail(path, ": pre_tokenizer must be ByteLevel, got ",
                  it == j.end() ? std::string("nothing") : short_json(*it));
         if (get_bool(*it, "add_prefix_space", false, path, "pre_tokenizer"))
@@ -109,7 +117,8 @@ TokenizerData import_florence_tokenizer(const std::string& path, int vocab_rows)
     TokenizerData d;
     {
         auto it = j.find("post_processor");
-        if (it == j.end() || !it->is_object() || it->value("type", std::string()) != "RobertaProcessing")
+        if (it == j.end() || !it->is_object() ||
+            get_string(*it, "type", path, "post_processor") != "RobertaProcessing")
             fail(path, ": post_processor must be RobertaProcessing, got ",
                  it == j.end() ? std::string("nothing") : short_json(*it));
         if (get_bool(*it, "add_prefix_space", false, path, "post_processor"))
@@ -232,7 +241,24 @@ TokenizerData import_florence_tokenizer(const std::string& path, int vocab_rows)
     d.unk_id = id_of("<unk>");
     if (d.bos_id >= d.tokens.size() || d.eos_id >= d.tokens.size())
         fail(path, ": post_processor cls/sep ids ", d.bos_id, "/", d.eos_id, " are outside the vocabulary");
+    // The runtime checks the rest when it builds the encoder (merges naming known tokens, ...): do it here, so a
+    // bad tokenizer.json fails the conversion naming its file instead of every later load of the GGUF.
+    try {
+        Tokenizer check(d);
+    } catch (const Error& e) {
+        fail(path, ": ", e.what());
+    }
     return d;
+}
+
+}  // namespace
+
+TokenizerData import_florence_tokenizer(const std::string& path, int vocab_rows) {
+    try {
+        return import_florence_tokenizer_json(path, vocab_rows);
+    } catch (const json::exception& e) {  // a shape no check names: still name the file
+        fail(path, ": unexpected tokenizer.json content: ", e.what());
+    }
 }
 
 }  // namespace tp

@@ -580,8 +580,11 @@ void GGUFWriter::add_tensor(const std::string& name, GGMLType type, std::vector<
 void GGUFWriter::add_tensor_copy(const std::string& name, GGMLType type, std::vector<int64_t> dims,
                                  const void* data) {
     if (!data) fail("GGUF writer: tensor '", name, "': null data");
-    add_tensor(name, type, std::move(dims),
-               [data](uint8_t* dst, size_t nbytes) { std::memcpy(dst, data, nbytes); });
+    add_tensor(name, type, std::move(dims), [](uint8_t*, size_t) {});  // checks everything and sizes the tensor
+    Pending& p = tensors_.back();
+    const uint8_t* bytes = static_cast<const uint8_t*>(data);
+    auto copy = std::make_shared<const std::vector<uint8_t>>(bytes, bytes + p.info.nbytes);
+    p.produce = [copy](uint8_t* dst, size_t nbytes) { std::memcpy(dst, copy->data(), nbytes); };
 }
 
 void GGUFWriter::write(const std::string& path, const std::function<void(size_t, size_t)>& progress) const {

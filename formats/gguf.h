@@ -108,6 +108,8 @@ public:
     void set_alignment(uint32_t a);                 // power of two, multiple of 8
     // dims ne0 first. nbytes is derived from type and dims (throws when ne0 is not a multiple of the block size).
     void add_tensor(const std::string& name, GGMLType type, std::vector<int64_t> dims, Producer produce);
+    // Copies the tensor's bytes (nbytes, from type and dims) out of `data` now: data may change or be freed after
+    // the call. For large tensors prefer add_tensor, which produces the bytes only while writing.
     void add_tensor_copy(const std::string& name, GGMLType type, std::vector<int64_t> dims, const void* data);
     // progress(i, n) is called after each tensor is written (for a progress bar).
     void write(const std::string& path, const std::function<void(size_t, size_t)>& progress = {}) const;

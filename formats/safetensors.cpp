@@ -122,8 +122,27 @@ std::unique_ptr<Checkpoint> open_safetensors(const std::string& path) {
         t.storage_bytes = e - b;
         pending.push_back({b, std::move(t)});
     }
-    std::stable_sort(pending.begin(), pending.end(),
-                     [](const Pending& x, const Pending& y) { return x.begin < y.begin; });
+    std::stable_sort(pending.begin(), pending.end(), [](const Pending& x, const Pending& y) {
+        return x.begin != y.begin ? x.begin < y.begin : x.t.storage_bytes < y.t.storage_bytes;
+    });
+    // As the reference implementation requires: the regions tile the data region exactly, in offset order, with no
+    // overlap (two tensors sharing bytes) and no gap (bytes that belong to no tensor), up to its last byte.
+    uint64_t covered = 0;
+    const std::string* prev = nullptr;
+    for (const Pending& p : pending) {
+        const uint64_t end = p.begin + p.t.storage_bytes;
+        if (p.begin < covered)
+            fail(path, ": tensor ", p.t.name, ": data_offsets [", p.begin, ", ", end, "] overlap tensor ", *prev,
+                 " (which ends at ", covered, ")");
+        if (p.begin > covered)
+            fail(path, ": tensor ", p.t.name, ": data_offsets [", p.begin, ", ", end, "] leave bytes [", covered, ", ",
+                 p.begin, ") of the data region unused", prev ? " after tensor " + *prev : std::string());
+        covered = end;
+        prev = &p.t.name;
+    }
+    if (covered != data_len)
+        fail(path, ": the data region has ", data_len, " bytes but the tensors cover only ", covered,
+             pending.empty() ? std::string() : " (the last is " + *prev + ")");
     for (auto& p : pending) ck->tensors.push_back(std::move(p.t));
 
     auto cfg = ck->metadata.find("config");

@@ -46,7 +46,10 @@ typedef enum {
                                     reason) */
     TP_ERR_NOT_A_MODEL = 7,      /* not a GGUF file, or a GGUF file of another architecture */
     TP_ERR_UNSUPPORTED = 8,      /* a GGUF version or tensor type this build does not read */
-    TP_ERR_CORRUPT = 9           /* a GGUF file with a broken structure: truncated, offsets or sizes out of range */
+    TP_ERR_CORRUPT = 9,          /* a GGUF file with a broken structure: truncated, offsets or sizes out of range,
+                                    or (verify on load) a tensor whose bytes do not match its stored checksum */
+    TP_ERR_NONFINITE = 10        /* a stage produced NaN or Inf (corrupt weights, extreme inputs): no actions are
+                                    returned; tp_last_error names the first stage that produced one */
 } tp_status;
 
 const char* tp_status_string(tp_status status);
@@ -129,14 +132,18 @@ typedef struct {
     uint64_t seed;
 } tp_observation;
 
-/* actions receives act_window * action_dim floats (row-major, clamped to [-1, 1]); n_actions must equal that. */
+/* actions receives act_window * action_dim floats (row-major, clamped to [-1, 1]); n_actions must equal that.
+ * Every value written is finite. On any status but TP_OK, actions is left as it was. */
 tp_status tp_predict(tp_context* context, const tp_observation* observation, float* actions, size_t n_actions);
-/* n observations; actions receives n * act_window * action_dim floats. Same results as n single calls. */
+/* n observations; actions receives n * act_window * action_dim floats. Same results as n single calls. When
+ * observation I fails (n > 1), the error text starts with "observation I: " and the actions of observations I,
+ * I + 1, ... are left as they were. */
 tp_status tp_predict_batch(tp_context* context, const tp_observation* observations, int n, float* actions,
                            size_t n_actions);
 
 /* After a successful predict: the kept visual-token indices of the last observation (static view first).
- * Writes up to capacity indices and returns the total count in *n_kept. */
+ * Writes up to capacity indices and returns the total count in *n_kept. TP_ERR_INVALID_ARGUMENT (with error text)
+ * for NULL pointers, a negative capacity, or when the context's last predict failed or none ran yet. */
 tp_status tp_last_kept_tokens(const tp_context* context, int* indices, int capacity, int* n_kept);
 
 /* Result queries after a successful predict or predict_batch. observation: 0 .. n-1, the index in that call (0 for

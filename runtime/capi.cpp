@@ -14,6 +14,7 @@
 #include "kernels/kernels.h"
 #include "runtime/capi_internal.h"
 #include "runtime/davit.h"
+#include "runtime/finite_check.h"
 #include "runtime/model.h"
 #include "runtime/policy.h"
 #include "thinkproprio.h"
@@ -33,7 +34,7 @@ struct tp_context {
     tp::SamplerSpec sampler;  // parsed once from params.sampler / params.n_steps
     std::vector<tp::PolicyResult> results;  // of the last successful predict (one per observation)
     int n_results = 0;
-    std::string error;
+    mutable std::string error;  // the const queries (tp_last_result, ...) report their errors too
 };
 
 namespace {
@@ -143,9 +144,56 @@ int snprintf_string(const std::string& s, char* buf, size_t size) {
     return static_cast<int>(s.size());
 }
 
-const tp::PolicyResult* result_of(const tp_context* ctx, int observation) {
-    if (!ctx || observation < 0 || observation >= ctx->n_results) return nullptr;
+// The results of observation `observation` of the last successful predict, or null with the context's error text
+// naming the call and why (a NULL context: the thread's text).
+const tp::PolicyResult* result_of(const tp_context* ctx, int observation, const char* fn) {
+    if (!ctx) {
+        set_error(nullptr, TP_ERR_INVALID_ARGUMENT, std::string(fn) + ": context is NULL");
+        return nullptr;
+    }
+    if (ctx->n_results == 0) {
+        set_error(&ctx->error, TP_ERR_INVALID_ARGUMENT,
+                  std::string(fn) + ": no successful predict on this context yet (or the last one failed)");
+        return nullptr;
+    }
+    if (observation < 0 || observation >= ctx->n_results) {
+        set_error(&ctx->error, TP_ERR_INVALID_ARGUMENT,
+                  std::string(fn) + ": observation " + std::to_string(observation) + " is out of range (the last " +
+                      "predict had " + std::to_string(ctx->n_results) + ")");
+        return nullptr;
+    }
     return &ctx->results[observation];
+}
+
+// tp_last_indices and tp_last_kept_tokens; fn names the call in the error text.
+tp_status indices_of(const tp_context* ctx, int observation, tp_index_list which, int* idx, int capacity, int* n,
+                     const char* fn) {
+    const tp::PolicyResult* r = result_of(ctx, observation, fn);
+    if (!r) return TP_ERR_INVALID_ARGUMENT;
+    if (!n) return set_error(&ctx->error, TP_ERR_INVALID_ARGUMENT, std::string(fn) + ": n is NULL");
+    if (capacity < 0)
+        return set_error(&ctx->error, TP_ERR_INVALID_ARGUMENT,
+                         std::string(fn) + ": capacity is " + std::to_string(capacity) + " (must be >= 0)");
+    if (capacity > 0 && !idx)
+        return set_error(&ctx->error, TP_ERR_INVALID_ARGUMENT,
+                         std::string(fn) + ": indices is NULL but capacity is " + std::to_string(capacity));
+    const std::vector<int>* ints = nullptr;
+    const std::vector<int32_t>* ids = nullptr;
+    switch (which) {
+        case TP_INDICES_KEPT: ints = &r->kept; break;
+        case TP_INDICES_KEPT_INSTRUCTION: ints = &r->kept_lang; break;
+        case TP_INDICES_KEPT_PROPRIO: ints = &r->kept_prop; break;
+        case TP_INDICES_PROMPT_TOKENS: ids = &r->token_ids; break;
+        case TP_INDICES_PROPRIO_TOKENS: ids = &r->proprio_ids; break;
+        default:
+            return set_error(&ctx->error, TP_ERR_INVALID_ARGUMENT,
+                             std::string(fn) + ": which is " + std::to_string(static_cast<int>(which)) +
+                                 ", not a tp_index_list value");
+    }
+    const int total = static_cast<int>(ints ? ints->size() : ids->size());
+    *n = total;
+    for (int i = 0; i < capacity && i < total; ++i) idx[i] = ints ? (*ints)[i] : static_cast<int>((*ids)[i]);
+    return TP_OK;
 }
 
 }  // namespace
@@ -173,6 +221,7 @@ const char* tp_status_string(tp_status s) {
         case TP_ERR_NOT_A_MODEL: return "not a thinkproprio model";
         case TP_ERR_UNSUPPORTED: return "unsupported version or type";
         case TP_ERR_CORRUPT: return "corrupt file";
+        case TP_ERR_NONFINITE: return "non-finite value (NaN or Inf) in a stage";
     }
     return "unknown status";
 }
@@ -291,10 +340,12 @@ tp_status tp_predict_batch(tp_context* ctx, const tp_observation* obs, int n, fl
             tp::policy_predict(m, *ctx->state, o, opt, ctx->results[i]);
         } catch (const tp::Aborted& e) {
             return set_error(&ctx->error, TP_ERR_ABORTED, where + e.what());
+        } catch (const tp::NonFiniteError& e) {
+            return set_error(&ctx->error, TP_ERR_NONFINITE, where + e.what());
         } catch (const tp::Error& e) {
             return set_error(&ctx->error, TP_ERR_INPUT, where + e.what());
         } catch (const std::exception& e) {
-            return set_error(&ctx->error, TP_ERR_INTERNAL, e.what());
+            return set_error(&ctx->error, TP_ERR_INTERNAL, where + e.what());
         }
         std::memcpy(actions + per * i, ctx->results[i].actions.data(), sizeof(float) * per);
     }
@@ -308,13 +359,14 @@ tp_status tp_predict(tp_context* ctx, const tp_observation* obs, float* actions,
 }
 
 tp_status tp_last_kept_tokens(const tp_context* ctx, int* idx, int capacity, int* n_kept) {
-    if (!ctx) return TP_ERR_INVALID_ARGUMENT;
-    return tp_last_indices(ctx, ctx->n_results - 1, TP_INDICES_KEPT, idx, capacity, n_kept);
+    return indices_of(ctx, ctx ? ctx->n_results - 1 : 0, TP_INDICES_KEPT, idx, capacity, n_kept,
+                      "tp_last_kept_tokens");
 }
 
 tp_status tp_last_result(const tp_context* ctx, int observation, tp_result* out) {
-    const tp::PolicyResult* r = result_of(ctx, observation);
-    if (!r || !out) return TP_ERR_INVALID_ARGUMENT;
+    const tp::PolicyResult* r = result_of(ctx, observation, "tp_last_result");
+    if (!r) return TP_ERR_INVALID_ARGUMENT;
+    if (!out) return set_error(&ctx->error, TP_ERR_INVALID_ARGUMENT, "tp_last_result: result is NULL");
     out->n_visual_tokens = r->n_visual_tokens;
     out->n_encoder_tokens = r->n_encoder_tokens;
     out->n_kept = static_cast<int>(r->kept.size());
@@ -335,35 +387,26 @@ tp_status tp_last_result(const tp_context* ctx, int observation, tp_result* out)
 
 tp_status tp_last_indices(const tp_context* ctx, int observation, tp_index_list which, int* idx, int capacity,
                           int* n) {
-    const tp::PolicyResult* r = result_of(ctx, observation);
-    if (!r || !n || capacity < 0 || (capacity > 0 && !idx)) return TP_ERR_INVALID_ARGUMENT;
-    const std::vector<int>* ints = nullptr;
-    const std::vector<int32_t>* ids = nullptr;
-    switch (which) {
-        case TP_INDICES_KEPT: ints = &r->kept; break;
-        case TP_INDICES_KEPT_INSTRUCTION: ints = &r->kept_lang; break;
-        case TP_INDICES_KEPT_PROPRIO: ints = &r->kept_prop; break;
-        case TP_INDICES_PROMPT_TOKENS: ids = &r->token_ids; break;
-        case TP_INDICES_PROPRIO_TOKENS: ids = &r->proprio_ids; break;
-        default: return TP_ERR_INVALID_ARGUMENT;
-    }
-    const int total = static_cast<int>(ints ? ints->size() : ids->size());
-    *n = total;
-    for (int i = 0; i < capacity && i < total; ++i) idx[i] = ints ? (*ints)[i] : static_cast<int>((*ids)[i]);
-    return TP_OK;
+    return indices_of(ctx, observation, which, idx, capacity, n, "tp_last_indices");
 }
 
 tp_status tp_last_actions_preclamp(const tp_context* ctx, int observation, float* actions, size_t n_actions) {
-    const tp::PolicyResult* r = result_of(ctx, observation);
-    if (!r || !actions || n_actions != r->actions_preclamp.size()) return TP_ERR_INVALID_ARGUMENT;
+    const tp::PolicyResult* r = result_of(ctx, observation, "tp_last_actions_preclamp");
+    if (!r) return TP_ERR_INVALID_ARGUMENT;
+    if (!actions) return set_error(&ctx->error, TP_ERR_INVALID_ARGUMENT, "tp_last_actions_preclamp: actions is NULL");
+    if (n_actions != r->actions_preclamp.size())
+        return set_error(&ctx->error, TP_ERR_INVALID_ARGUMENT,
+                         "tp_last_actions_preclamp: n_actions is " + std::to_string(n_actions) + ", expected " +
+                             std::to_string(r->actions_preclamp.size()));
     std::memcpy(actions, r->actions_preclamp.data(), sizeof(float) * n_actions);
     return TP_OK;
 }
 
 tp_status tp_last_sampler_stats(const tp_context* ctx, tp_sampler_stats* out) {
-    if (!ctx || !out) return set_error(nullptr, TP_ERR_INVALID_ARGUMENT, "tp_last_sampler_stats: NULL argument");
-    const tp::PolicyResult* r = result_of(ctx, ctx->n_results - 1);
-    if (!r) return set_error(nullptr, TP_ERR_INVALID_ARGUMENT, "tp_last_sampler_stats: no successful predict yet");
+    if (!ctx) return set_error(nullptr, TP_ERR_INVALID_ARGUMENT, "tp_last_sampler_stats: context is NULL");
+    if (!out) return set_error(&ctx->error, TP_ERR_INVALID_ARGUMENT, "tp_last_sampler_stats: stats is NULL");
+    const tp::PolicyResult* r = result_of(ctx, ctx->n_results - 1, "tp_last_sampler_stats");
+    if (!r) return TP_ERR_INVALID_ARGUMENT;
     const tp::SamplerStats& s = r->sampler_stats;
     out->sampler = r->sampler.c_str();
     out->nfe = s.nfe;

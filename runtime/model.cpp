@@ -131,7 +131,7 @@ std::unique_ptr<Model> Model::load(const std::string& path, bool prepack) {
         fail_as(ErrorKind::WrongFormat, path, ": general.architecture is not 'thinkproprio' (not a model converted by thinkproprio convert)");
     m->cfg_ = ModelConfig::from_gguf(r);
     const ModelConfig& c = m->cfg_;
-    m->tokenizer_ = std::make_unique<Tokenizer>(TokenizerData::from_gguf(r));
+    m->tokenizer_ = std::make_unique<Tokenizer>(Tokenizer::from_gguf(r));
     m->prompt_template_ = r.get_string("thinkproprio.prompt_template");
     if (m->prompt_template_.find("{instruction}") == std::string::npos)
         fail(path, ": thinkproprio.prompt_template has no {instruction} placeholder");

@@ -6,6 +6,7 @@
 #include <cstring>
 
 #include "base/error.h"
+#include "runtime/finite_check.h"
 #include "runtime/image.h"
 #include "runtime/image_tokens.h"
 #include "runtime/prompt.h"
@@ -22,6 +23,21 @@ double ms_since(Clock::time_point t0) {
 void embed_rows(const Tensor& table, const std::vector<int32_t>& ids, int D, std::vector<float>& out) {
     out.resize(ids.size() * static_cast<size_t>(D));
     for (size_t i = 0; i < ids.size(); ++i) table.row_f32(ids[i], &out[i * D]);
+}
+
+// The cross-attention inputs of every block: a corrupt k_proj / v_proj shows here, before any velocity.
+void check_action_context(const ActionContext& ctx) {
+    const size_t A = ctx.n_tokens > 0 ? ctx.context.size() / ctx.n_tokens : 0;
+    check_stage_finite("action head context", ctx.context.data(), ctx.context.size(), A, "token");
+    for (size_t b = 0; b < ctx.keys.size(); ++b) {
+        for (int kv = 0; kv < 2; ++kv) {
+            const std::vector<float>& x = kv ? ctx.vals[b] : ctx.keys[b];
+            if (first_non_finite(x.data(), x.size()) != x.size())
+                throw_non_finite(std::string("action head cross-attention ") + (kv ? "values" : "keys") + " of block " +
+                                     std::to_string(b),
+                                 x.data(), x.size(), A, "token");
+        }
+    }
 }
 
 }  // namespace
@@ -65,6 +81,11 @@ void policy_encode(const Model& m, PolicyState& st, const Observation& obs, cons
         st.prompt_ids_valid = true;
     }
     out.token_ids = st.prompt_ids;
+    if (obs.noise)  // before the (long) forward pass: a bad input fails at once
+        for (int i = 0; i < n_act; ++i)
+            if (!std::isfinite(obs.noise[i]) || std::fabs(obs.noise[i]) > kMaxNoiseAbs)
+                fail("noise: value at index ", i, " is ", obs.noise[i], " (must be finite with |z| <= ", kMaxNoiseAbs,
+                     ": the initial noise is a standard normal draw)");
 
     const int views = 2;
     const uint8_t* rgb[views] = {obs.static_rgb, obs.gripper_rgb};
@@ -92,14 +113,19 @@ void policy_encode(const Model& m, PolicyState& st, const Observation& obs, cons
         out.davit_gripper.assign(st.grid_tokens.begin() + grid_floats, st.grid_tokens.begin() + 2 * grid_floats);
         out.davit_grid = gh;
     }
+    // Each stage's output is checked before the next stage reads it (after --dump's copy, to keep the bad values
+    // for debugging): the first stage with a NaN / Inf is the one named.
+    check_stage_finite("vision tower (DaViT) output", st.grid_tokens.data(), views * grid_floats, c.vision_dim(),
+                       "grid token");
     const int tokens_per_view = 1 + gh * gw;
     st.visual.resize(static_cast<size_t>(views) * tokens_per_view * D);
     for (int v = 0; v < views; ++v)
         image_tokens(m, &st.grid_tokens[v * grid_floats], gh, gw, st.pooled,
                      &st.visual[static_cast<size_t>(v) * tokens_per_view * D], pool);
-    out.timings.vision = ms_since(t0);
     check_abort();
     const int Nv = views * tokens_per_view;
+    check_stage_finite("visual tokens (image projection)", st.visual.data(), st.visual.size(), D, "visual token");
+    out.timings.vision = ms_since(t0);
     out.n_visual_tokens = Nv;
 
     // ---- 3. text and proprio embeddings, selector, encoder sequence (spec 9.6 / 9.7)
@@ -113,6 +139,8 @@ void policy_encode(const Model& m, PolicyState& st, const Observation& obs, cons
         std::memcpy(flow.data(), m.text.flow_embd.f32(), sizeof(float) * D);
     else
         m.text.tok_embd.row_f32(m.flow_token_id(), flow.data());
+    check_stage_finite("prompt token embeddings", st.text_embd.data(), st.text_embd.size(), D, "prompt token");
+    check_stage_finite("<Flow> token embedding", flow.data(), flow.size(), D, "row");
 
     st.sequence.clear();
     auto append = [&](const float* rows, int n) { st.sequence.insert(st.sequence.end(), rows, rows + static_cast<size_t>(n) * D); };
@@ -127,7 +155,10 @@ void policy_encode(const Model& m, PolicyState& st, const Observation& obs, cons
             const float* w = m.selector.prop_guide_norm.present() ? m.selector.prop_guide_norm.f32() : nullptr;
             selector_guide_rows(st.prop_embd.data(), n_prop, D, w, 1e-6, st.prop_guide.data());
         }
+        check_stage_finite("proprio token embeddings", st.prop_embd.data(), st.prop_embd.size(), D, "proprio token");
+        check_stage_finite("selector proprio guide rows", st.prop_guide.data(), st.prop_guide.size(), D, "row");
         selector_select(m, st.visual.data(), Nv, st.text_embd.data(), L, st.prop_guide.data(), n_prop, st.selection, pool);
+        check_stage_finite("selector context token", st.selection.ctx.data(), st.selection.ctx.size(), D, "row");
         out.kept_lang = st.selection.kept_lang;
         out.kept_prop = st.selection.kept_prop;
         out.kept = st.selection.kept;
@@ -169,19 +200,19 @@ void policy_encode(const Model& m, PolicyState& st, const Observation& obs, cons
     encoder_forward(m, st.sequence.data(), N, st.encoder, pool);
     out.timings.encoder = ms_since(t0);
     if (keep) out.encoder_output = st.sequence;
+    check_stage_finite("encoder output", st.sequence.data(), st.sequence.size(), D, "token");
 
     // ---- 5. action head: the cross-attention keys / values once per chunk, whatever the sampler
     check_abort();
     t0 = Clock::now();
     action_context(m, st.sequence.data(), N, st.action_ctx, pool);
     if (keep) out.context = st.action_ctx.context;
+    check_action_context(st.action_ctx);
     st.noise.resize(n_act);
     if (obs.noise)
         std::memcpy(st.noise.data(), obs.noise, sizeof(float) * n_act);
     else
         gaussian_noise(obs.seed, st.noise.data(), n_act);
-    for (int i = 0; i < n_act; ++i)
-        if (!std::isfinite(st.noise[i])) fail("noise: value at index ", i, " is not finite");
     if (keep) out.noise = st.noise;
     out.timings.action = ms_since(t0);
     out.timings.sampler = 0;
@@ -197,7 +228,8 @@ void policy_sample(const Model& m, PolicyState& st, const SamplerSpec& spec, boo
     const auto t0 = Clock::now();
     const SamplerSpec resolved = resolve_sampler_spec(spec, c.num_sampling_steps);
     st.z = st.noise;
-    // ---- 6. the sampler: the velocity v(z, t) is one flow-transformer pass over the act_window tokens
+    // ---- 6. the sampler: the velocity v(z, t) is one flow-transformer pass over the act_window tokens; the
+    // sampler rejects a non-finite velocity (runtime/samplers/counted_velocity.h, a NonFiniteError naming it)
     auto velocity = [&m, &st, pool, &should_abort](const float* z, double t, float* v) {
         // asked before each velocity evaluation; Aborted passes through the SUNDIALS callbacks (rethrown)
         if (should_abort && should_abort()) throw Aborted();
@@ -208,6 +240,7 @@ void policy_sample(const Model& m, PolicyState& st, const SamplerSpec& spec, boo
     sample_flow(resolved, velocity, st.z.data(), n_act, st.sampler, out.sampler_stats,
                 keep_intermediates ? &out.velocities : nullptr);
     out.sampler = sampler_spec_string(resolved);
+    check_stage_finite("actions (sampler output before the clamp)", st.z.data(), n_act, c.action_dim, "action step");
     out.actions_preclamp = st.z;
     out.actions.resize(n_act);
     for (int i = 0; i < n_act; ++i) out.actions[i] = st.z[i] < -1.0f ? -1.0f : (st.z[i] > 1.0f ? 1.0f : st.z[i]);
@@ -229,6 +262,10 @@ void policy_predict_batch(const Model& m, PolicyState& st, const std::vector<Obs
     for (size_t i = 0; i < obs.size(); ++i) {
         try {
             policy_predict(m, st, obs[i], opt, out[i]);
+        } catch (const NonFiniteError& e) {  // keep the type: callers tell a non-finite stage from bad input
+            throw NonFiniteError("observation " + std::to_string(i) + ": " + e.what());
+        } catch (const Aborted&) {
+            throw;
         } catch (const Error& e) {
             fail("observation ", i, ": ", e.what());
         }

@@ -17,12 +17,18 @@
 #include "runtime/action_head.h"
 #include "runtime/davit.h"
 #include "runtime/encoder.h"
+#include "runtime/finite_check.h"
 #include "runtime/image.h"
 #include "runtime/model.h"
 #include "runtime/samplers/sampler.h"
 #include "runtime/selector.h"
 
 namespace tp {
+
+// Largest accepted |value| of a caller's initial noise. The noise is a standard normal draw (the seeded generator
+// never exceeds 8.6); far larger values only overflow the action head (3e38 made every action NaN), so they are
+// refused as bad input instead of being run.
+constexpr float kMaxNoiseAbs = 1000.0f;
 
 struct Observation {
     const uint8_t* static_rgb = nullptr;  // height x width x 3, RGB
@@ -32,7 +38,8 @@ struct Observation {
     size_t static_stride = 0, gripper_stride = 0;  // bytes per row; 0: tightly packed (width * 3)
     std::string instruction;
     std::vector<double> proprio;          // d_q raw values (ignored in FLOWER mode)
-    const float* noise = nullptr;         // act_window x action_dim initial z at t = 1; null: drawn from seed
+    const float* noise = nullptr;         // act_window x action_dim initial z at t = 1 (finite, |z| <= kMaxNoiseAbs);
+                                          // null: drawn from seed
     uint64_t seed = 0;
 };
 
@@ -102,8 +109,10 @@ private:
     ThreadPool pool_;
 };
 
-// Validates the observation (image sizes and channels, proprio length and finiteness) and runs the step:
-// policy_encode, then policy_sample with opt.sampler.
+// Validates the observation (image sizes and channels, proprio length and finiteness, noise finite and within
+// kMaxNoiseAbs; tp::Error naming the argument and index) and runs the step: policy_encode, then policy_sample with
+// opt.sampler. Every stage's output is checked for NaN / Inf: the first stage that produced one is named in a
+// NonFiniteError (runtime/finite_check.h), so a non-finite action is never returned.
 void policy_predict(const Model& m, PolicyState& st, const Observation& obs, const PolicyOptions& opt,
                     PolicyResult& out);
 

@@ -515,6 +515,15 @@ void TokenizerData::write_gguf(GGUFWriter& w) const {
     w.set("tokenizer.thinkproprio.token_flags", GGUFValue::arr_i32(pairs));
 }
 
+Tokenizer Tokenizer::from_gguf(const GGUFReader& r) {
+    TokenizerData d = TokenizerData::from_gguf(r);
+    try {
+        return Tokenizer(d);
+    } catch (const Error& e) {  // the checks of the constructor name the token / merge, not the file
+        fail(r.path(), ": tokenizer.ggml.* metadata: ", e.what());
+    }
+}
+
 TokenizerData TokenizerData::from_gguf(const GGUFReader& r) {
     TokenizerData d;
     std::string model = r.get_string("tokenizer.ggml.model");

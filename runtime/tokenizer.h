@@ -32,6 +32,8 @@ struct TokenizerData {
 class Tokenizer {
 public:
     explicit Tokenizer(const TokenizerData& data);  // throws tp::Error on an inconsistent vocabulary
+    // The tokenizer of a GGUF file's tokenizer.* metadata; every error names the file.
+    static Tokenizer from_gguf(const GGUFReader& r);
     // <s> + ids + </s>; with max_length > 0 the ids are truncated to max_length - 2 first (HF truncation=True).
     std::vector<int32_t> encode(const std::string& text, int max_length) const;
     std::vector<int32_t> encode_no_specials(const std::string& text) const;

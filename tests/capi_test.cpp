@@ -304,6 +304,46 @@ TEST(CApiPredict, ResultQueriesPerObservationOfABatch) {
     EXPECT_EQ(tp_last_result(h.ctx, 0, &r), TP_ERR_INVALID_ARGUMENT);
 }
 
+// Regression: tp_last_kept_tokens (and the other queries) returned TP_ERR_INVALID_ARGUMENT without setting the
+// error text, so tp_last_error showed the previous call's message. Every refusal now names the call and why.
+TEST(CApiPredict, EveryQueryRefusalSetsItsOwnErrorText) {
+    Handles h;
+    Obs x = make_obs(224, 4);
+    x.o.n_proprio = 3;  // a failed predict: its text must not stay behind as the queries' text
+    predict(h.ctx, x, TP_ERR_INPUT);
+    const std::string predict_error = tp_last_error(h.ctx);
+    tp_result r{};
+    int n = 0, idx[4];
+    float pre[70];
+    tp_sampler_stats ss{};
+    auto expect_text = [&](tp_status s, const std::vector<std::string>& needles) {
+        EXPECT_EQ(s, TP_ERR_INVALID_ARGUMENT);
+        const std::string e = tp_last_error(h.ctx);
+        EXPECT_NE(e, predict_error);
+        for (const std::string& k : needles) EXPECT_NE(e.find(k), std::string::npos) << "'" << k << "' in: " << e;
+    };
+    expect_text(tp_last_kept_tokens(h.ctx, idx, 4, &n), {"tp_last_kept_tokens", "no successful predict"});
+    expect_text(tp_last_result(h.ctx, 0, &r), {"tp_last_result", "no successful predict"});
+    expect_text(tp_last_indices(h.ctx, 0, TP_INDICES_KEPT, idx, 4, &n), {"tp_last_indices", "no successful"});
+    expect_text(tp_last_actions_preclamp(h.ctx, 0, pre, 70), {"tp_last_actions_preclamp", "no successful"});
+    expect_text(tp_last_sampler_stats(h.ctx, &ss), {"tp_last_sampler_stats", "no successful"});
+    x.o.n_proprio = 15;
+    predict(h.ctx, x);
+    EXPECT_STREQ(tp_last_error(h.ctx), "");
+    expect_text(tp_last_kept_tokens(h.ctx, nullptr, 4, &n), {"tp_last_kept_tokens", "indices is NULL", "capacity is 4"});
+    expect_text(tp_last_kept_tokens(h.ctx, idx, -1, &n), {"capacity is -1"});
+    expect_text(tp_last_kept_tokens(h.ctx, idx, 4, nullptr), {"n is NULL"});
+    expect_text(tp_last_result(h.ctx, 1, &r), {"tp_last_result", "observation 1 is out of range", "had 1"});
+    expect_text(tp_last_result(h.ctx, 0, nullptr), {"tp_last_result", "result is NULL"});
+    expect_text(tp_last_indices(h.ctx, 0, static_cast<tp_index_list>(9), idx, 4, &n), {"which is 9"});
+    expect_text(tp_last_actions_preclamp(h.ctx, 0, pre, 69), {"n_actions is 69, expected 70"});
+    expect_text(tp_last_actions_preclamp(h.ctx, 0, nullptr, 70), {"actions is NULL"});
+    expect_text(tp_last_sampler_stats(h.ctx, nullptr), {"stats is NULL"});
+    EXPECT_EQ(tp_last_kept_tokens(nullptr, idx, 4, &n), TP_ERR_INVALID_ARGUMENT);
+    EXPECT_NE(std::string(tp_last_error(nullptr)).find("tp_last_kept_tokens: context is NULL"), std::string::npos);
+    EXPECT_EQ(tp_last_kept_tokens(h.ctx, idx, 4, &n), TP_OK);  // the context still answers
+}
+
 namespace {
 struct AbortAt {
     std::atomic<int> calls{0};

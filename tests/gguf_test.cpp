@@ -377,6 +377,27 @@ TEST(GGUF, ExactByteLayout) {
     EXPECT_EQ(tp_test::read_file(dir + "/f.gguf"), e.b);
 }
 
+// Regression: add_tensor_copy kept only the pointer, so a loop over temporaries wrote freed memory (ASan).
+TEST(GGUF, AddTensorCopyCopiesTheBytesAtOnce) {
+    const std::string dir = tp_test::temp_dir("gguf");
+    GGUFWriter w;
+    std::vector<float> v = {1.0f, 2.0f, 3.0f};
+    w.add_tensor_copy("kept", GGMLType::F32, {3}, v.data());
+    std::fill(v.begin(), v.end(), -7.0f);  // changed after the call: the file still has the old values
+    for (int k = 0; k < 3; ++k) {
+        std::vector<float> tmp(4, static_cast<float>(k));  // freed at the end of each iteration
+        w.add_tensor_copy("tmp" + std::to_string(k), GGMLType::F32, {4}, tmp.data());
+    }
+    w.write(dir + "/f.gguf");
+    GGUFReader r(dir + "/f.gguf");
+    const float* kept = reinterpret_cast<const float*>(r.tensor("kept").data);
+    EXPECT_EQ(std::vector<float>(kept, kept + 3), (std::vector<float>{1.0f, 2.0f, 3.0f}));
+    for (int k = 0; k < 3; ++k) {
+        const float* t = reinterpret_cast<const float*>(r.tensor("tmp" + std::to_string(k)).data);
+        EXPECT_EQ(std::vector<float>(t, t + 4), std::vector<float>(4, static_cast<float>(k)));
+    }
+}
+
 TEST(GGUF, CustomAlignment) {
     const std::string dir = tp_test::temp_dir("gguf");
     GGUFWriter w;

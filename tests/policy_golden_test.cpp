@@ -277,9 +277,9 @@ TEST(PolicyGoldenSet, CoversTheRequiredCases) {
 }
 
 // The checks above cannot pass on NaN: a NaN written into one weight of the text encoder (after the vision tower and
-// the selector) makes every comparison downstream of it fail, while those upstream still pass. The sampler refuses
-// the first non-finite velocity (a NaN chunk never reaches a caller), so the prediction is an error, and the later
-// velocities and the actions fail as not produced.
+// the selector) makes every comparison downstream of it fail, while those upstream still pass. policy_predict checks
+// each stage's output (runtime/finite_check.h): the encoder output is kept for the comparison and then refused, so
+// the prediction is an error naming that stage, and the action head's arrays fail as not produced.
 TEST(PolicyGoldenChecks, ANaNInOneStageFailsEveryCheckDownstream) {
     EXPECT_FALSE(tp_test::within(std::nan(""), 1.0));
     EXPECT_TRUE(std::isnan(tp_test::max_abs_diff(std::vector<float>{0, NAN}, std::vector<float>{0, 0})));
@@ -304,16 +304,17 @@ TEST(PolicyGoldenChecks, ANaNInOneStageFailsEveryCheckDownstream) {
     for (const auto& f : rep.failures) failed.insert(f.substr(0, f.find(':')));
     for (const char* upstream : {"pixel_static", "davit_static", "visual_tokens", "encoder_input", "context_token"})
         EXPECT_FALSE(failed.count(upstream)) << upstream << " is upstream of the poisoned weight";
-    for (const char* downstream : {"encoder_output", "context", "velocity_step0"}) {
+    for (const char* downstream : {"encoder_output"}) {
         EXPECT_TRUE(failed.count(downstream)) << downstream << " passed with a NaN upstream";
         EXPECT_TRUE(rep.diff.count(downstream) && std::isnan(rep.diff.at(downstream))) << downstream;
     }
-    for (const char* not_produced : {"velocity_step1", "velocity_step3", "actions_preclamp", "actions"})
+    for (const char* not_produced :
+         {"context", "velocity_step0", "velocity_step1", "velocity_step3", "actions_preclamp", "actions"})
         EXPECT_TRUE(failed.count(not_produced)) << not_produced << " passed with a NaN upstream";
     ASSERT_TRUE(failed.count("predict"));
     bool named = false;
-    for (const auto& f : rep.failures) named = named || f.find("velocity at t = 1 is not finite") != std::string::npos;
-    EXPECT_TRUE(named) << "the error names the sampler's non-finite velocity";
+    for (const auto& f : rep.failures) named = named || f.find("non-finite value (nan) in the encoder output") != std::string::npos;
+    EXPECT_TRUE(named) << "the error names the first stage with a non-finite value";
 }
 
 // Quantized models end to end against the float64 reference on the trained checkpoint's three cases (weights and

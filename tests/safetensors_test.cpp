@@ -150,6 +150,36 @@ TEST(Safetensors, MalformedFilesAreErrorsNamingFileAndTensor) {
     check(make_file(R"({"__metadata__": {"config": "{not json"}})", ""), {"__metadata__ key 'config'", "not valid JSON"});
     check(make_file(R"({"__metadata__": {"config": "[1]"}})", ""), {"'config'", "not a JSON object"});
 
+    // Regions must tile the data region: no overlap (two tensors sharing bytes), no unused bytes between or after.
+    const std::string eight_floats(32, '\0');
+    check(make_file(R"({"a": {"dtype": "F32", "shape": [4], "data_offsets": [0, 16]},
+                        "b": {"dtype": "F32", "shape": [4], "data_offsets": [8, 24]},
+                        "c": {"dtype": "F32", "shape": [2], "data_offsets": [24, 32]}})", eight_floats),
+          {"tensor b", "[8, 24]", "overlap tensor a"});
+    check(make_file(R"({"a": {"dtype": "F32", "shape": [4], "data_offsets": [0, 16]},
+                        "same": {"dtype": "F32", "shape": [4], "data_offsets": [0, 16]}})", four_floats),
+          {"overlap tensor"});
+    check(make_file(R"({"a": {"dtype": "F32", "shape": [2], "data_offsets": [0, 8]},
+                        "b": {"dtype": "F32", "shape": [4], "data_offsets": [16, 32]}})", eight_floats),
+          {"tensor b", "leave bytes [8, 16)", "after tensor a"});
+    check(make_file(R"({"b": {"dtype": "F32", "shape": [2], "data_offsets": [8, 16]}})", four_floats),
+          {"tensor b", "leave bytes [0, 8)"});
+    check(make_file(R"({"a": {"dtype": "F32", "shape": [2], "data_offsets": [0, 8]}})", four_floats),
+          {"data region has 16 bytes", "cover only 8", "the last is a"});
+    check(make_file("{}", four_floats), {"data region has 16 bytes", "cover only 0"});
+    {  // exact tiling, in any header order, with an empty tensor between two others, is accepted
+        const std::string p = dir + "/tiled.safetensors";
+        tp_test::write_file(p, make_file(R"({"z": {"dtype": "F32", "shape": [2], "data_offsets": [8, 16]},
+                                            "e": {"dtype": "F32", "shape": [0], "data_offsets": [8, 8]},
+                                            "a": {"dtype": "F32", "shape": [2], "data_offsets": [0, 8]}})",
+                                         four_floats));
+        auto ck = tp::open_safetensors(p);
+        ASSERT_EQ(ck->tensors.size(), 3u);
+        EXPECT_EQ(ck->tensors[0].name, "a");
+        EXPECT_EQ(ck->tensors[1].name, "e");
+        EXPECT_EQ(ck->tensors[2].name, "z");
+    }
+
     // Every truncation of a valid file is an error, never a crash or a silent partial read.
     const std::string good = tp_test::read_file(fixture("tiny.safetensors"));
     const std::string p = dir + "/cut.safetensors";

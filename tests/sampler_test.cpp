@@ -285,7 +285,7 @@ TEST(Sampler, BdfSolvesAStiffSystemCheaplyWhereExplicitMethodsCannot) {
     try {
         unstable = solve<StiffField>("rk4:16").err > 1.0;
     } catch (const tp::Error& e) {
-        unstable = std::string(e.what()).find("not finite") != std::string::npos;
+        unstable = std::string(e.what()).find("non-finite value") != std::string::npos;
     }
     EXPECT_TRUE(unstable);
 }
@@ -306,7 +306,7 @@ TEST(Sampler, ErrorsInTheVelocityReachTheCallerThroughSundials) {
         EXPECT_LT(st.nfe, 100) << spec << ": the solver must stop at the failed evaluation";
         z = 0.5f;
         tp_test::expect_error([&] { tp::sample_flow(tp::parse_sampler_spec(spec), nan_field, &z, 1, ws, st); },
-                              {"sampler ", "velocity at t = 1", "not finite"});
+                              {"non-finite value (nan) in the velocity at t = 1 (sampler ", "evaluation 0)"});
     }
 }
 

@@ -307,6 +307,17 @@ TEST(Tokenizer, GgufErrorsNameFileAndKey) {
     e = error_of([&] { tp::TokenizerData::from_gguf(tp::GGUFReader(p3)); });
     EXPECT_NE(e.find("tokenizer.ggml.bos_token_id"), std::string::npos) << e;
 
+    // Regression: merges the vocabulary does not support gave an error without the file name.
+    std::string p5 = write("merges.gguf", [](tp::GGUFWriter& w) {
+        std::vector<std::string> m = florence_data().merges;
+        m[3] = "notatoken alsonot";
+        w.set("tokenizer.ggml.merges", tp::GGUFValue::arr_str(m));
+    });
+    e = error_of([&] { tp::Tokenizer::from_gguf(tp::GGUFReader(p5)); });
+    EXPECT_NE(e.find(p5), std::string::npos) << e;
+    EXPECT_NE(e.find("tokenizer.ggml"), std::string::npos) << e;
+    EXPECT_NE(e.find("merge 3 \"notatoken alsonot\""), std::string::npos) << e;
+
     // A file without any tokenizer keys.
     std::string p4 = dir + "/none.gguf";
     {
@@ -359,6 +370,13 @@ TEST(TokenizerImport, HolesAndUnsupportedPipelines) {
         {"merge.json", [](json& j) { j["model"]["merges"].push_back("abc"); }, "merges[6]"},
         {"mergetype.json", [](json& j) { j["model"]["merges"].push_back(7); }, "merges[6]"},
         {"dropout.json", [](json& j) { j["model"]["dropout"] = 0.1; }, "dropout"},
+        // regressions: these printed a bare JSON library exception naming neither the file nor the key
+        {"typenum.json", [](json& j) { j["model"]["type"] = 3; }, "model.type must be a string, got 3"},
+        {"typenull.json", [](json& j) { j["model"]["type"] = nullptr; j["model"].erase("merges"); }, "model.type is \"\""},
+        {"pretype.json", [](json& j) { j["pre_tokenizer"]["type"] = 1.5; }, "pre_tokenizer.type must be a string"},
+        {"posttype.json", [](json& j) { j["post_processor"]["type"] = json::array(); }, "post_processor.type"},
+        // merges whose tokens the vocabulary lacks: refused at conversion, naming tokenizer.json
+        {"mergevocab.json", [](json& j) { j["model"]["merges"].push_back("zz q"); }, "merge 6 \"zz q\""},
     };
     for (const Case& c : cases) {
         std::string p = write_small_json(dir, c.name, c.mutate);

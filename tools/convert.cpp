@@ -1,6 +1,6 @@
 // thinkproprio convert IN --out MODEL.gguf [--type f32|f16|bf16|q8_0|q4_0] [--embed-type f32|f16|bf16|q8_0|q4_0]
 //     [--config FILE.json] [--stats FILE.json] [--tokenizer tokenizer.json] [--map FILE] [--motion FILE.json] [--ema]
-//     [--allow-unknown] [--allow-unknown-pickle-globals] [--verbose] [--quiet]
+//     [--allow-unknown] [--allow-unknown-pickle-globals] [--force] [--verbose] [--quiet]
 // See converter/convert.h for the pipeline and docs/gguf-layout.md for the output; this file prints the report.
 #include <unistd.h>
 
@@ -91,6 +91,8 @@ int run_convert(int argc, char** argv) {
     app.add_flag("--allow-unknown-pickle-globals", opt.allow_unknown_pickle_globals,
                  "Lightning checkpoints whose hyper_parameters hold e.g. OmegaConf objects: drop those values (with "
                  "a warning) instead of failing; nothing from the checkpoint is ever executed");
+    app.add_flag("--force", opt.force,
+                 "replace an existing --out file that is not a GGUF (an input is never overwritten)");
     app.add_flag("--verbose,-v", opt.verbose, "one line per converted tensor with its quantization error");
     app.add_flag("--quiet,-q", opt.quiet, "print nothing but errors");
     tp_cli::parse_or_exit(app, argc, argv);

@@ -7,6 +7,7 @@
 #include <vector>
 
 #include "base/error.h"
+#include "formats/atomic_file.h"
 #include "tools/command.h"
 
 namespace tp_cli {
@@ -46,6 +47,7 @@ static void usage(FILE* f) {
 }
 
 int main(int argc, char** argv) {
+    tp::install_atomic_file_signal_cleanup();  // Ctrl-C / kill during a write leaves no temporary file behind
     if (argc < 2) {
         usage(stderr);
         return 2;

@@ -32,6 +32,7 @@ ERR_FILE_NOT_FOUND = 6
 ERR_NOT_A_MODEL = 7
 ERR_UNSUPPORTED = 8
 ERR_CORRUPT = 9
+ERR_NONFINITE = 10  # a stage produced NaN or Inf: no actions; the message names the first such stage
 
 
 class Error(Exception):

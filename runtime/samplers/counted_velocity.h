@@ -1,10 +1,12 @@
 // Internal to runtime/samplers/: every velocity call of every sampler goes through CountedVelocity, which counts
-// it (the NFE every prediction reports), rejects a non-finite velocity, and records it when asked (--dump, tests).
+// it (the NFE every prediction reports), rejects a non-finite velocity (a NonFiniteError naming the sampler, t and
+// the evaluation), and records it when asked (--dump, tests).
 #pragma once
-#include <cmath>
+#include <sstream>
 #include <vector>
 
 #include "base/error.h"
+#include "runtime/finite_check.h"
 #include "runtime/samplers/sampler.h"
 
 namespace tp {
@@ -18,12 +20,14 @@ struct CountedVelocity {
 
     void operator()(const float* z, double t, float* v) {
         velocity(z, t, v);
-        ++stats.nfe;
+        const int64_t evaluation = stats.nfe++;
         if (record) record->emplace_back(v, v + dim);  // before the check: the failing velocity is kept for debugging
-        for (int i = 0; i < dim; ++i)
-            if (!std::isfinite(v[i]))
-                fail("sampler ", sampler_spec_string(spec), ": the velocity at t = ", t, " is not finite (index ", i,
-                     ")");
+        if (first_non_finite(v, static_cast<size_t>(dim)) != static_cast<size_t>(dim)) {
+            std::ostringstream stage;
+            stage << "velocity at t = " << t << " (sampler " << sampler_spec_string(spec) << ", evaluation "
+                  << evaluation << ")";
+            throw_non_finite(stage.str(), v, static_cast<size_t>(dim), 0, "");
+        }
     }
 };
 

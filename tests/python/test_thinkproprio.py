@@ -240,6 +240,31 @@ class Misuse(unittest.TestCase):
         # the context is still usable after errors
         self.assertEqual(self.predict(seed=2).actions.shape, (10, 7))
 
+    def test_non_finite_never_comes_back_as_actions(self):
+        # regression (issue 14): 3e38 in the noise made every action NaN, returned as a success
+        z = np.array(G.noise, dtype=np.float32).copy().reshape(-1)
+        z[12] = 3e38
+        with self.assertRaises(thinkproprio.Error) as e:
+            self.predict(noise=z)
+        self.assertEqual(e.exception.status, thinkproprio.ERR_INPUT)
+        self.assertIn("noise: value at index 12", e.exception.message)
+        # a NaN in one encoder weight: ERR_NONFINITE naming the first stage that produced one
+        info = json.loads(sh([CLI, "inspect", G.model_path, "--json"]))
+        t = next(t for t in info["tensors"] if t["name"] == "t.blk.0.ffn_up.weight")
+        self.assertEqual(t["type"], "f32")
+        data = bytearray(open(G.model_path, "rb").read())
+        at = info["data_offset"] + t["offset"] + 40
+        data[at:at + 4] = np.array([np.nan], dtype=np.float32).tobytes()
+        bad = os.path.join(TMP, "nan-weight.gguf")
+        with open(bad, "wb") as f:
+            f.write(bytes(data))
+        ctx = thinkproprio.Model(bad).context()
+        with self.assertRaises(thinkproprio.Error) as e:
+            ctx.predict(G.static, G.gripper, G.instruction, G.proprio)
+        self.assertEqual(e.exception.status, thinkproprio.ERR_NONFINITE)
+        self.assertIn("in the encoder output", e.exception.message)
+        self.assertIn("no actions were produced", e.exception.message)
+
     def test_read_image_rejects_a_broken_ppm(self):
         p = os.path.join(TMP, "short.ppm")
         with open(p, "wb") as f:
