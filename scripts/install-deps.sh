@@ -12,7 +12,8 @@ packages=(
   nlohmann-json3-dev                 # JSON: configs, safetensors headers, --json output
   libcli11-dev                       # command-line parsing
   libgtest-dev                       # unit tests
-  nodejs npm                         # independent GGUF reader used by one test
+  nodejs npm                         # independent GGUF reader used by two tests
+  python3-torch                      # torch.save byte-identity and bench --reference tests (torch 1.13, /usr/bin/python3)
   time                               # GNU time: wall time and peak RSS in `make full-size`
   python3 python3-numpy              # the Python module's tests (python/thinkproprio, tests/python); scripts/bench_compare.py
 )

@@ -281,11 +281,7 @@ TEST(PolicyGoldenSet, CoversTheRequiredCases) {
 // each stage's output (runtime/finite_check.h): the encoder output is kept for the comparison and then refused, so
 // the prediction is an error naming that stage, and the action head's arrays fail as not produced.
 TEST(PolicyGoldenChecks, ANaNInOneStageFailsEveryCheckDownstream) {
-    EXPECT_FALSE(tp_test::within(std::nan(""), 1.0));
-    EXPECT_TRUE(std::isnan(tp_test::max_abs_diff(std::vector<float>{0, NAN}, std::vector<float>{0, 0})));
-    EXPECT_TRUE(std::isnan(tp_test::max_abs_diff(std::vector<float>{INFINITY}, std::vector<float>{INFINITY})));
-    EXPECT_TRUE(std::isnan(tp_test::max_abs_diff(std::vector<float>{1}, std::vector<float>{1, 2})));
-
+    // (the helpers themselves: tests/test_util_test.cpp)
     const std::string name = "trained-tiny-224-0";
     const std::string good = model_for(case_meta(name));
     const std::string bad = tp_test::temp_dir("golden-nan") + "/nan.gguf";

@@ -240,8 +240,8 @@ TEST(BenchCli, ReportsStagesPerThreadCount) {
 }
 
 TEST(BenchCli, ComparesWithThePyTorchReferenceInTheSameRun) {
-    if (!tp_test::python_has("torch"))  // python3-torch is large and not installed by install-deps.sh (also not in CI)
-        TP_SKIP_TEST(tp_test::Prereq::Optional, "bench --reference (PyTorch timing and action comparison)",
+    if (!tp_test::python_has("torch"))  // install-deps.sh installs python3-torch: under CI its absence fails
+        TP_SKIP_TEST("bench --reference (PyTorch timing and action comparison)",
                      "/usr/bin/python3 cannot import torch (Debian package python3-torch)");
     auto r = tp_test::run(tp_test::cli() + " bench '" + fixture().gguf + "' --threads 1 --steps 1 --warmup 0 --json" +
                           " --reference '" + fixture().dir + "/tiny.safetensors'");

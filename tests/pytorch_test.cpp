@@ -325,8 +325,8 @@ TEST(PyTorch, WriterRoundTripsThroughOurReader) {
 // The torch.load check: our file loads in torch with the right values, and torch.save of what it loaded (to a file
 // whose stem is our archive name, so the archive names agree) is byte-identical to our file.
 TEST(PyTorch, WriterOutputLoadsInTorchAndMatchesTorchSaveByteForByte) {
-    if (!python_has_torch())  // python3-torch is large and not installed by install-deps.sh (also not in CI)
-        TP_SKIP_TEST(tp_test::Prereq::Optional, "the torch.load / torch.save byte-identity check",
+    if (!python_has_torch())  // install-deps.sh installs python3-torch: under CI its absence fails
+        TP_SKIP_TEST("the torch.load / torch.save byte-identity check",
                      "/usr/bin/python3 cannot import torch (Debian package python3-torch)");
     const std::string dir = tp_test::temp_dir("pt-torch");
     std::vector<float> a(2 * 3 * 4 * 5);

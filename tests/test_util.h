@@ -23,25 +23,23 @@ inline bool within(double d, double tol) { return d <= tol; }  // false for NaN 
 inline double max_nan(double m, double x) { return (m != m || x != x) ? m + x : (m < x ? x : m); }
 
 // ---- skips
-// The suite's prerequisites: Required ones are installed by scripts/install-deps.sh (node, npm, the npm packages
-// from the registry), so under CI (environment variable CI set) their absence fails the test. Optional ones are
-// not installed anywhere automatically (Debian's python3-torch: large, and CI does not need it), so they skip
-// even under CI. Either way one line "SKIPPED <test>: <what> did not run: <why>" is printed, and ctest lists the
-// test as "Skipped" (it counts a skip apart from a pass).
-enum class Prereq { Required, Optional };
+// Every prerequisite of the suite is installed by scripts/install-deps.sh (Debian packages, npm packages from the
+// registry), so a test may skip for lack of one only outside CI: with the environment variable CI set (.ci/run sets
+// it) the test fails instead. Either way one line "SKIPPED <test>: <what> did not run: <why>" is printed; ctest
+// lists a skipped test as "Skipped", apart from the passes. tests/test_util_test.cpp checks both behaviours.
 bool in_ci();
 std::string skip_line(const std::string& what, const std::string& why);
 bool python_has(const std::string& module);  // /usr/bin/python3 -c "import MODULE" works
 
 }  // namespace tp_test
 
-// Skips (or, for a Required prerequisite under CI, fails) the current test; only in a void test body.
-#define TP_SKIP_TEST(prereq, what, why)                                                                     \
-    do {                                                                                                    \
-        const std::string tp_skip_line_ = tp_test::skip_line(what, why);                                    \
-        if ((prereq) == tp_test::Prereq::Required && tp_test::in_ci())                                      \
+// Skips the current test (fails it under CI) for a missing prerequisite; only in a void test body.
+#define TP_SKIP_TEST(what, why)                                                                                \
+    do {                                                                                                       \
+        const std::string tp_skip_line_ = tp_test::skip_line(what, why);                                       \
+        if (tp_test::in_ci())                                                                                  \
             GTEST_FAIL() << tp_skip_line_ << " (CI is set: a prerequisite install-deps.sh installs is missing)"; \
-        GTEST_SKIP() << tp_skip_line_; /* GoogleTest prints the line */                                     \
+        GTEST_SKIP() << tp_skip_line_; /* GoogleTest prints the line */                                        \
     } while (0)
 
 namespace tp_test {
