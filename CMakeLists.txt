@@ -25,6 +25,9 @@ find_package(SUNDIALS 6 REQUIRED COMPONENTS arkode cvode nvecserial sunnonlinsol
   sunmatrixdense)
 find_package(ccd REQUIRED)
 find_package(GTest REQUIRED)
+# `thinkproprio serve` (server/): Boost.Beast / Boost.Asio (header-only) and msgpack-cxx (its package is "msgpack").
+find_package(Boost 1.74 REQUIRED)
+find_package(msgpack REQUIRED CONFIG)
 
 # Portable baseline: plain x86-64 (SSE2). ISA kernels are separate files compiled with their own flags and
 # chosen at start-up from the CPU's features (kernels/cpu_features.cpp), so one binary runs on any x86-64.
@@ -107,10 +110,11 @@ set_property(SOURCE runtime/capi.cpp APPEND PROPERTY COMPILE_DEFINITIONS TP_VERS
 tp_add_layer(converter PACKAGES nlohmann_json::nlohmann_json)
 tp_add_layer(analysis  PACKAGES ${OpenCV_LIBS})  # image files, episode folders, overlays (used by the tools)
 target_include_directories(tp_analysis PUBLIC ${OpenCV_INCLUDE_DIRS})
+tp_add_layer(server    PACKAGES msgpackc-cxx Boost::headers Threads::Threads)  # the websocket policy server
 
 # Every library layer: what the tools and tests link (the examples link the shared library).
 add_library(tp_core INTERFACE)
-target_link_libraries(tp_core INTERFACE tp_converter tp_analysis tp_shield)
+target_link_libraries(tp_core INTERFACE tp_converter tp_analysis tp_shield tp_server)
 
 file(GLOB TP_TOOLS CONFIGURE_DEPENDS tools/*.cpp)
 add_executable(thinkproprio ${TP_TOOLS})
@@ -164,3 +168,14 @@ set_tests_properties(python_module PROPERTIES TIMEOUT 900 ENVIRONMENT
 add_test(NAME python_shield COMMAND ${TP_PYTHON3} ${CMAKE_SOURCE_DIR}/tests/python/test_shield.py)
 set_tests_properties(python_shield PROPERTIES TIMEOUT 300 ENVIRONMENT
   "THINKPROPRIO_LIBRARY=$<TARGET_FILE:thinkproprio_shared>;TP_CLI=$<TARGET_FILE:thinkproprio>;TP_SOURCE_DIR=${CMAKE_SOURCE_DIR};TP_TMP=${CMAKE_BINARY_DIR}/test-tmp")
+
+# `thinkproprio serve` over loopback with an openpi-protocol client (tests/serve/): the protocol and its errors, and
+# the behaviour under load. Debian's python3-websockets and python3-msgpack (scripts/install-deps.sh).
+foreach(serve_test serve_protocol:test_serve serve_load:test_serve_load)
+  string(REPLACE ":" ";" parts ${serve_test})
+  list(GET parts 0 name)
+  list(GET parts 1 script)
+  add_test(NAME ${name} COMMAND ${TP_PYTHON3} ${CMAKE_SOURCE_DIR}/tests/serve/${script}.py)
+  set_tests_properties(${name} PROPERTIES TIMEOUT 600 ENVIRONMENT
+    "TP_CLI=$<TARGET_FILE:thinkproprio>;TP_SOURCE_DIR=${CMAKE_SOURCE_DIR};TP_TMP=${CMAKE_BINARY_DIR}/test-tmp")
+endforeach()

@@ -8,8 +8,9 @@
 #
 # base <- formats <- kernels <- runtime <- converter <- tools, and include/ (the C header) on top of the runtime;
 # analysis/ (episodes, overlays) sits above the runtime beside the converter, used by the tools; shield/ (the safety
-# shield) sits on formats, beside the kernels, below the runtime (whose C API wraps it).
-set(TP_LAYER_FOLDERS base formats kernels shield runtime converter analysis tools tests examples include)
+# shield) sits on formats, beside the kernels, below the runtime (whose C API wraps it); server/ (`thinkproprio serve`)
+# uses only the C API (include/), linked through the runtime that implements it.
+set(TP_LAYER_FOLDERS base formats kernels shield runtime converter analysis server tools tests examples include)
 
 set(TP_LAYER_USES_base      "")
 set(TP_LAYER_USES_formats   base)
@@ -18,6 +19,7 @@ set(TP_LAYER_USES_shield    base formats)
 set(TP_LAYER_USES_runtime   base formats kernels shield include)
 set(TP_LAYER_USES_converter base formats kernels runtime shield)
 set(TP_LAYER_USES_analysis  base formats kernels runtime)
+set(TP_LAYER_USES_server    include runtime)
 set(TP_LAYER_USES_tools     ALL)
 set(TP_LAYER_USES_tests     ALL)
 set(TP_LAYER_USES_examples  include)

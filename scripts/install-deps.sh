@@ -16,6 +16,8 @@ packages=(
   python3-torch                      # torch.save byte-identity and bench --reference tests (torch 1.13, /usr/bin/python3)
   time                               # GNU time: wall time and peak RSS in `make full-size`
   python3 python3-numpy              # the Python module's tests (python/thinkproprio, tests/python); scripts/bench_compare.py
+  libboost-dev libmsgpack-cxx-dev    # `thinkproprio serve`: Boost.Beast / Asio websocket + HTTP, msgpack codec
+  python3-websockets python3-msgpack # the openpi-protocol test client (tests/serve)
 )
 
 missing=()
