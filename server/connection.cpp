@@ -234,7 +234,7 @@ void Session::close_when_flushed(websocket::close_code code, const std::string& 
 }
 
 void Session::begin_drain() {
-    if (!upgraded_) return;  // an HTTP-phase session ends by itself (handshake timeout, or 503 on upgrade)
+    if (!upgraded_) return force_close();  // still in its HTTP request: nothing of it has started
     flush();
 }
 

@@ -40,16 +40,29 @@ std::string describe(const msgpack::object& o) {
     }
 }
 
+// A client's string quoted in an error: printable ASCII kept, other bytes as \xNN, at most 32 characters (the error
+// travels back as a text message, which must be valid UTF-8).
+std::string quoted(const std::string& s) {
+    static const char* hex = "0123456789abcdef";
+    std::string q;
+    for (size_t i = 0; i < s.size() && i < 32; ++i) {
+        const unsigned char c = static_cast<unsigned char>(s[i]);
+        if (c >= 0x20 && c < 0x7f) q += static_cast<char>(c);
+        else q += std::string("\\x") + hex[c >> 4] + hex[c & 15];
+    }
+    return "'" + q + (s.size() > 32 ? "...'" : "'");
+}
+
 // numpy dtype.str -> Dtype. '|' and '<' both accepted for one-byte types; '>' (big-endian) is refused by name.
 Dtype parse_dtype(const std::string& s, const std::string& key) {
     if (s.size() >= 2 && s[0] == '>' && s != ">u1" && s != ">i1")
-        throw RequestError(key + ": dtype '" + s + "' is big-endian; send little-endian arrays (numpy's default)");
+        throw RequestError(key + ": dtype " + quoted(s) + " is big-endian; send little-endian arrays (numpy's default)");
     for (const auto& i : kDtypes) {
         if (s == i.str) return i.dtype;
         if (i.size == 1 && s.size() == 3 && (s[0] == '<' || s[0] == '|' || s[0] == '=') && s.substr(1) == i.str + 1)
             return i.dtype;
     }
-    throw RequestError(key + ": unsupported dtype '" + s + "' (supported: |u1, <i4, <i8, <f4, <f8)");
+    throw RequestError(key + ": unsupported dtype " + quoted(s) + " (supported: |u1, <i4, <i8, <f4, <f8)");
 }
 
 template <typename T>
@@ -148,7 +161,7 @@ NdArrayView decode_ndarray(const msgpack::object& o, const std::string& key) {
     a.bytes = data->type == msgpack::type::BIN ? data->via.bin.size : data->via.str.size;
     const uint64_t expected = static_cast<uint64_t>(count) * dtype_size(a.dtype);
     if (a.bytes != expected)
-        throw RequestError(key + ": numpy array of shape " + shape_text(a.shape) + " and dtype " + dtype_text +
+        throw RequestError(key + ": numpy array of shape " + shape_text(a.shape) + " and dtype " + dtype_string(a.dtype) +
                            " needs " + std::to_string(expected) + " bytes of data, got " + std::to_string(a.bytes));
     return a;
 }

@@ -96,6 +96,8 @@ TEST(MsgpackNumpy, RejectsBadDtypes) {
     EXPECT_NE(decode_error(a).find("unsupported dtype '<f2'"), std::string::npos);
     a.dtype = "";
     EXPECT_NE(decode_error(a).find("unsupported dtype ''"), std::string::npos);
+    a.dtype = "<f\xff\n";  // quoted printably: the error goes back as a (UTF-8) text message
+    EXPECT_NE(decode_error(a).find("unsupported dtype '<f\\xff\\x0a'"), std::string::npos);
 }
 
 TEST(MsgpackNumpy, RejectsBadShapesAndByteCounts) {
