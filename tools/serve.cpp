@@ -102,6 +102,9 @@ int serve_main(int argc, char** argv) {
         }
     }
 
+    // The library's errors come back as tp_last_error text, which the server prints or sends itself: no second copy
+    // on stderr from the default log callback.
+    tp_set_log_callback([](int, const char*, void*) {}, nullptr);
     tp_model* model = nullptr;
     if (tp_model_load(model_path.c_str(), tp_model_default_params(), &model) != TP_OK) {
         std::fprintf(stderr, "thinkproprio serve: error: %s\n", tp_last_error(nullptr));

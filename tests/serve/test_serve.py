@@ -209,6 +209,7 @@ class Options(unittest.TestCase):
                     self.assertEqual((await c.infer(obs))["actions"].tobytes(), a.tobytes())
             run(go())
             self.assertEqual(healthz(s.port), (200, b"OK\n"))  # probes carry no token
+            self.assertEqual(s.stop(signal.SIGINT), 0)
 
     def test_idle_timeout(self):
         with Server("--threads", 1, "--idle-timeout", 0.5, "--quiet") as s:
