@@ -214,23 +214,29 @@ class Options(unittest.TestCase):
     def test_idle_timeout(self):
         with Server("--threads", 1, "--idle-timeout", 0.5, "--quiet") as s:
             async def go():
+                import time
                 async with Client(s.uri) as c:
-                    await c.infer(observation(0, seed=1))
+                    t0 = time.monotonic()
                     with self.assertRaises(websockets.ConnectionClosed) as e:
                         await c.ws.recv()  # nothing comes; the server closes after 0.5 s of idleness
                     self.assertEqual((e.exception.code, e.exception.reason), (1000, "idle timeout"))
+                    self.assertGreaterEqual(time.monotonic() - t0, 0.45)
+                async with Client(s.uri) as c:  # and keeps serving
+                    self.assertEqual((await c.infer(observation(0, seed=1)))["actions"].shape, (10, 7))
             run(go())
 
     def test_sigterm_drains_running_requests_and_exits_0(self):
-        s = Server("--threads", 1, "--contexts", 1, "--max-queue", 8)
+        # rk4:10000 makes a request take seconds (40000 velocity evaluations), so the first one is surely running
+        # 1 s after it was sent, and the three behind it are surely waiting
+        s = Server("--threads", 1, "--contexts", 1, "--max-queue", 8, "--sampler", "rk4:10000")
         obs = [observation(k, seed=k) for k in range(4)]
 
         async def go():
             import asyncio
             async with Client(s.uri) as c:
                 for o in obs:
-                    await c.send(o)  # one runs, three wait
-                await asyncio.sleep(0.05)
+                    await c.send(o)
+                await asyncio.sleep(1.0)
                 s.proc.send_signal(signal.SIGTERM)
                 replies = []
                 try:
@@ -243,12 +249,12 @@ class Options(unittest.TestCase):
                 except websockets.ConnectionClosed as e:
                     return replies, e.code
         replies, code = run(go())
-        self.assertEqual(s.proc.wait(60), 0)  # by itself, after the drain
+        self.assertEqual(s.proc.wait(120), 0)  # by itself, after the drain
         s.stop()
-        self.assertEqual(replies[0], (10, 7))  # the running request finished
+        self.assertEqual(replies[0], (10, 7))  # the running request finished and was answered
         self.assertEqual(code, 1001)
         for r in replies[1:]:
-            self.assertTrue(r == (10, 7) or r.startswith("shutting down"), r)
+            self.assertTrue(r.startswith("shutting down"), r)
 
 
 if __name__ == "__main__":
