@@ -39,12 +39,21 @@ int run_server(ContextPool& pool, const ModelShape& shape, const std::string& me
 
     tcp::acceptor acceptor(ioc);
     beast::error_code ec;
+    // A numeric address as it is; a name (localhost) through the resolver, its first address.
+    tcp::endpoint endpoint;
     const auto address = net::ip::make_address(options.host, ec);
-    if (ec) {
-        std::fprintf(stderr, "thinkproprio serve: --host %s: %s\n", options.host.c_str(), ec.message().c_str());
-        return 1;
+    if (!ec) {
+        endpoint = tcp::endpoint(address, static_cast<unsigned short>(options.port));
+    } else {
+        tcp::resolver resolver(ioc);
+        const auto found = resolver.resolve(options.host, std::to_string(options.port), ec);
+        if (ec || found.empty()) {
+            std::fprintf(stderr, "thinkproprio serve: --host %s: %s\n", options.host.c_str(),
+                         ec ? ec.message().c_str() : "no address");
+            return 1;
+        }
+        endpoint = found.begin()->endpoint();
     }
-    const tcp::endpoint endpoint(address, static_cast<unsigned short>(options.port));
     acceptor.open(endpoint.protocol(), ec);
     if (!ec) acceptor.set_option(net::socket_base::reuse_address(true), ec);
     if (!ec) acceptor.bind(endpoint, ec);

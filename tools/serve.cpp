@@ -140,8 +140,9 @@ int serve_main(int argc, char** argv) {
         rc = tp_serve::run_server(pool, shape, metadata, opt, [&](int port) {
             std::string split;
             for (int i = 0; i < pool.contexts(); ++i) split += (i ? "+" : "") + std::to_string(pool.threads_of(i));
+            const std::string host = opt.host.find(':') != std::string::npos ? "[" + opt.host + "]" : opt.host;
             std::printf("thinkproprio serve: listening on ws://%s:%d (model %s, %d context%s, threads %s, max "
-                        "queue %zu%s)\n", opt.host.c_str(), port, name.c_str(), contexts, contexts == 1 ? "" : "s",
+                        "queue %zu%s)\n", host.c_str(), port, name.c_str(), contexts, contexts == 1 ? "" : "s",
                         split.c_str(), max_queue, opt.token.empty() ? "" : ", bearer token required");
             std::fflush(stdout);
         });
