@@ -167,6 +167,8 @@ void Session::on_message(const char* data, size_t size, bool text) {
         job->request = decode_request(data, size, state_.options.keys, state_.shape);
     } catch (const RequestError& e) {
         return complete(seq, Outcome{true, std::string("error: ") + e.what()});
+    } catch (const std::exception& e) {  // (out of memory): this request fails, the server stays up
+        return complete(seq, Outcome{true, std::string("error: the server could not take the request: ") + e.what()});
     }
     job->connection = id_;
     job->enqueued = std::chrono::steady_clock::now();

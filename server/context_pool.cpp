@@ -153,7 +153,12 @@ void ContextPool::worker_loop(Worker& w) {
         w.abort = false;
         lock.unlock();
 
-        Outcome out = run_job(w, *job);
+        Outcome out;
+        try {
+            out = run_job(w, *job);
+        } catch (const std::exception& e) {  // (out of memory in the reply): this request fails, the worker stays
+            out = {true, std::string("error: the server could not answer the request: ") + e.what()};
+        }
         // done before the connection's next job can start, and before wait_idle returns
         if (!w.abort.load() && job->done) job->done(std::move(out));
         job.reset();
