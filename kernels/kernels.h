@@ -67,6 +67,10 @@ struct WeightRef {
     int64_t rows = 0;  // N
     int64_t cols = 0;  // K
     const PackedWeights* packed = nullptr;
+    // Q8_0 / Q4_0 weights only: quantise the activations in two int8 passes, x and its residual (see "compute
+    // format" below), for layers whose 8-bit activation error would change the selector's votes. Ignored for the
+    // other types. The runtime decides per matrix (runtime/tensor_table.h, uses_residual_activations).
+    bool residual_activations = false;
 };
 
 // How activations and weights meet, by weight type (the "compute format"):
@@ -77,6 +81,10 @@ struct WeightRef {
 //  Q8_0, Q4_0 weights: activations quantised per 32-block like ggml's q8_0 (d = max|x| / 127, q = round-to-even
 //    (x / d), kept as f32 d and int8 q), exact integer dot products per block, then per block
 //    acc = fma(float(sum_k qx qw), dx * dw, acc) in block order.
+//  Q8_0, Q4_0 weights with residual_activations: per 32-block, x's int8 quantisation (d1, q1) as above, then the
+//    residual r = x - d1 * q1 (f32) quantised the same way (d2, q2); each pass is the product above, without bias,
+//    and y = (pass(x) + pass(r)) + bias. The activation error drops from d1 / 2 to d2 / 2 <= d1 / 508 (about 16
+//    bits), at twice the integer work and no extra weight bytes.
 // The BF16 and int8 results are bitwise identical on every ISA (scalar, AVX2, AVX-512 with or without VNNI / BF16)
 // and path, except that BF16 products or sums below 2^-126 may flush to zero on VDPBF16PS hardware.
 enum class ComputeFormat { F32 = 0, BF16 = 1, Q8 = 2, Q4 = 3 };
@@ -127,6 +135,9 @@ void matmul_ref(const float* x, int64_t M, int64_t ldx, const WeightRef& W, cons
                 int64_t ldy);
 
 // The activation rounding and quantisation of the BF16 and int8 formats, as the kernels do them (references).
+// Residual of one 32-block's int8 quantisation: r[i] = x[i] - d * q[i] with (d, q) from quantize_act_block
+// (r = x when d is 0; NaN everywhere when d is NaN).
+void act_block_residual(const float* x, float* r);
 uint16_t round_bf16(float x);  // round to nearest even, f32 subnormals to +-0, NaN stays NaN
 // One 32-block: d = max|x| / 127 (NaN when any x is not finite), q[i] = round-to-even(x[i] * (1 / d)) (0 when
 // d is 0 or NaN); returns sum q[i].

@@ -295,6 +295,40 @@ void gemm(const Panels& P, int64_t m0, int64_t m1, int64_t n0, int64_t n1, uint8
     }
 }
 
+// Residual int8 activations (kernels/kernels.h): the M rows of x and the M rows of their residuals stacked into one
+// 2M-row product (one pass over the weights, row blocks of both kinds sharing every panel), then summed per element.
+// The residuals come from the scalar reference (act_block_residual), so every ISA multiplies the same values; each
+// row's result is a fixed function of that row, so thread count and path still cannot change a bit. Own per-thread
+// buffer: the inner product uses t_scratch on this thread too.
+thread_local Scratch t_residual;
+
+void matmul_residual(const float* x, int64_t M, int64_t ldx, const WeightRef& W, const float* bias, float* y,
+                     int64_t ldy, ThreadPool* pool) {
+    const int64_t N = W.rows, K = W.cols;
+    const size_t xbytes = align64(sizeof(float) * size_t(2 * M) * size_t(K));
+    uint8_t* buf = t_residual.get(xbytes + sizeof(float) * size_t(2 * M) * size_t(N));
+    float* x2 = reinterpret_cast<float*>(buf);
+    float* y2 = reinterpret_cast<float*>(buf + xbytes);
+    const int tasks = int(std::min<int64_t>(pool ? pool->size() : 1, M));
+    run_tasks(pool, tasks, [&](int64_t tb, int64_t te, int) {
+        for (int64_t t = tb; t < te; ++t) {
+            const Range r = split(M, tasks, int(t));
+            for (int64_t m = r.b; m < r.e; ++m) {
+                std::memcpy(x2 + m * K, x + m * ldx, sizeof(float) * size_t(K));
+                for (int64_t b = 0; b < K; b += 32) act_block_residual(x + m * ldx + b, x2 + (M + m) * K + b);
+            }
+        }
+    });
+    WeightRef once = W;
+    once.residual_activations = false;
+    matmul(x2, 2 * M, K, once, nullptr, y2, N, pool);
+    for (int64_t m = 0; m < M; ++m)
+        for (int64_t n = 0; n < N; ++n) {
+            const float v = y2[m * N + n] + y2[(M + m) * N + n];
+            y[m * ldy + n] = bias ? v + bias[n] : v;
+        }
+}
+
 }  // namespace
 
 void matmul(const float* x, int64_t M, int64_t ldx, const WeightRef& W, const float* bias, float* y, int64_t ldy,
@@ -313,6 +347,11 @@ void matmul(const float* x, int64_t M, int64_t ldx, const WeightRef& W, const fl
     if (K == 0) {
         for (int64_t m = 0; m < M; ++m)
             for (int64_t n = 0; n < N; ++n) y[m * ldy + n] = bias ? bias[n] : 0.0f;
+        return;
+    }
+
+    if (W.residual_activations && (fmt == ComputeFormat::Q8 || fmt == ComputeFormat::Q4)) {
+        matmul_residual(x, M, ldx, W, bias, y, ldy, pool);
         return;
     }
 

@@ -4,7 +4,8 @@
 //  BF16: activations rounded with round_bf16, weights with subnormals flushed, then per k pair
 //    acc = (acc + x[k+1] w[k+1]) + x[k] w[k] (the pad of an odd K included), then + bias.
 //  Q8_0 / Q4_0: activations quantised per 32-block with quantize_act_block, then per block
-//    acc = fma(float(sum qx qw), dx * dw, acc), then + bias.
+//    acc = fma(float(sum qx qw), dx * dw, acc), then + bias. With residual_activations: that product (no bias) of x
+//    and of its residuals (act_block_residual), summed, then + bias.
 #include <cmath>
 #include <cstring>
 #include <vector>
@@ -120,7 +121,22 @@ void matmul_ref(const float* x, int64_t M, int64_t ldx, const WeightRef& W, cons
         case ComputeFormat::F32: ref_f32(x, M, ldx, W, bias, y, ldy); return;
         case ComputeFormat::BF16: ref_bf16(x, M, ldx, W, bias, y, ldy); return;
         case ComputeFormat::Q8:
-        case ComputeFormat::Q4: ref_q(x, M, ldx, W, bias, y, ldy); return;
+        case ComputeFormat::Q4:
+            if (W.residual_activations) {
+                std::vector<float> r(size_t(M * K)), y1(size_t(M * N)), y2(size_t(M * N));
+                for (int64_t m = 0; m < M; ++m)
+                    for (int64_t b = 0; b < K; b += 32) act_block_residual(x + m * ldx + b, &r[size_t(m * K + b)]);
+                ref_q(x, M, ldx, W, nullptr, y1.data(), N);
+                ref_q(r.data(), M, K, W, nullptr, y2.data(), N);
+                for (int64_t m = 0; m < M; ++m)
+                    for (int64_t n = 0; n < N; ++n) {
+                        const float v = y1[size_t(m * N + n)] + y2[size_t(m * N + n)];
+                        y[m * ldy + n] = bias ? v + bias[n] : v;
+                    }
+                return;
+            }
+            ref_q(x, M, ldx, W, bias, y, ldy);
+            return;
     }
 }
 

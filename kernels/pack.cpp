@@ -26,6 +26,13 @@ ComputeFormat compute_format(GGMLType t) {
     }
 }
 
+void act_block_residual(const float* x, float* r) {
+    int8_t q[32];
+    float d;
+    quantize_act_block(x, q, &d);
+    for (int i = 0; i < 32; ++i) r[i] = x[i] - d * float(q[i]);
+}
+
 uint16_t round_bf16(float x) {
     uint32_t u;
     std::memcpy(&u, &x, 4);

@@ -90,7 +90,8 @@ public:
                 fail_as(ErrorKind::Unsupported, r.path(), ": tensor '", want.name, "' must be f32, file has ", ggml_type_name(t.type));
             }
             if (used_through_linear(*want.rule)) {
-                layouts.emplace_back(t.name, PackedWeights::layout_name(t.type));
+                t.residual_activations = uses_residual_activations(c, t.name, t.type);
+                layouts.emplace_back(t.name, kernel_layout(c, t.name, t.type));
                 if (pack_pool) pack_matrix(t, *pack_pool);
             }
             tensors_[want.name] = std::move(t);

@@ -31,6 +31,7 @@ WeightRef Tensor::matrix() const {
     w.rows = shape[0];
     w.cols = numel() / shape[0];
     w.packed = packed.get();
+    w.residual_activations = residual_activations;
     return w;
 }
 

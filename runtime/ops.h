@@ -23,6 +23,8 @@ struct Tensor {
     // The matrix in the kernels' panel layout, made once at model load (null: not pre-packed; matmul packs per
     // call). Shared by the copies of this Tensor.
     std::shared_ptr<const PackedWeights> packed;
+    // WeightRef::residual_activations (set at model load: uses_residual_activations in runtime/tensor_table.h).
+    bool residual_activations = false;
 
     bool present() const { return data != nullptr; }
     int64_t numel() const;

@@ -6,6 +6,7 @@
 #include <sstream>
 
 #include "base/error.h"
+#include "kernels/kernels.h"
 
 namespace tp {
 
@@ -186,6 +187,18 @@ const TensorRule& tensor_rule(const std::string& pattern) {
     auto it = by_name.find(pattern);
     if (it == by_name.end()) fail("tensor table: no rule named '", pattern, "' (runtime/tensor_table.cpp)");
     return *it->second;
+}
+
+bool uses_residual_activations(const ModelConfig& c, const std::string& name, GGMLType type) {
+    if (type != GGMLType::Q8_0 && type != GGMLType::Q4_0) return false;
+    const std::string last_stage = "v.blk." + std::to_string(c.n_stages() - 1) + ".";
+    return name == "v.proj.weight" || name.rfind(last_stage, 0) == 0;
+}
+
+std::string kernel_layout(const ModelConfig& c, const std::string& name, GGMLType type) {
+    std::string s = PackedWeights::layout_name(type);
+    if (uses_residual_activations(c, name, type)) s += ", int8 x2 activations";
+    return s;
 }
 
 std::string tensor_name(const std::string& pattern, int s, int j, int b) {

@@ -74,6 +74,14 @@ const TensorRule& tensor_rule(const std::string& pattern);
 // v.conv.{s}.weight as an im2col product), so Model::load lays it out in the kernels' panels (docs/gguf-layout.md,
 // "Kernel panel layout").
 bool used_through_linear(const TensorRule& rule);
+// The matrices whose activations are quantised in two int8 passes when their weights are Q8_0 / Q4_0
+// (kernels/kernels.h, WeightRef::residual_activations): the vision tower's last stage (v.blk.{last}.*) and the image
+// projection (v.proj.weight), the layers nearest the selector's votes, where 8-bit activation error flipped the most
+// kept tokens (README "Int8 activations and the kept set"). False for other types and names.
+bool uses_residual_activations(const ModelConfig& c, const std::string& name, GGMLType type);
+// The kernel layout of a matrix at load, as Model::kernel_layouts and `inspect` show it: the panel layout
+// (PackedWeights::layout_name), plus ", int8 x2 activations" where uses_residual_activations.
+std::string kernel_layout(const ModelConfig& c, const std::string& name, GGMLType type);
 // The pattern with {s} / {j} / {b} replaced.
 std::string tensor_name(const std::string& pattern, int s = -1, int j = -1, int b = -1);
 

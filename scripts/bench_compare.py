@@ -18,7 +18,8 @@ images, one instruction, one robot state, the initial noise of seed 0) and threa
 and prints per stage (vision, selector, encoder, action head, total) the median ms, each peer's ratio to
 thinkproprio, achieved GFLOP/s and GB/s against this machine's peaks (`thinkproprio peaks`), kept tokens, peak RSS,
 the thread count and the CPU flags. Then the accuracy of each format against f32 over recorded observations
-(../shared/testdata/episodes: max / mean |action error| and how often the kept set changes).
+(tests/data/episodes, the committed copy of ../shared/testdata/episodes: max / mean |action error| and how often
+the kept set changes).
 
 A peer whose tool is missing (torch, node, the npm package) is skipped with a line saying so, never faked.
 Needs only python3 itself; torch is looked for in --torch-python (default /usr/bin/python3).
@@ -409,7 +410,9 @@ def main(argv=None):
     ap.add_argument("--torch-python", default="/usr/bin/python3")
     ap.add_argument("--no-npm-install", action="store_true", help="skip ONNX Runtime unless already installed")
     ap.add_argument("--accuracy", type=int, default=20, help="observations for the accuracy table (0: none)")
-    ap.add_argument("--episodes", default=os.path.join(ROOT, "..", "shared", "testdata", "episodes"))
+    ap.add_argument("--episodes", default=os.path.join(ROOT, "tests", "data", "episodes"),
+                    help="recorded episodes for the accuracy table (default: the committed copy of "
+                         "../shared/testdata/episodes in tests/data/episodes)")
     ap.add_argument("--onnx-dir", help="where the ONNX export is cached (default BUILD/bench-compare/onnx-CONFIG); "
                                        "re-exported when its key.json does not match the checkpoint and inputs")
     ap.add_argument("--json", help="also write every number here")

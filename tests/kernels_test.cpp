@@ -492,6 +492,90 @@ TEST(ComputeFormats, ExactFormatsAgreeAcrossIsas) {
     }
 }
 
+// Residual int8 activations (kernels/kernels.h): bitwise equal to matmul_ref's construction on every ISA, for any
+// thread count, pre-packed or not; bias added once.
+TEST(ComputeFormats, ResidualActivationsMatchReferenceOnEveryIsaAndThreadCount) {
+    IsaGuard guard;
+    tp::ThreadPool pool2(2);
+    const std::vector<std::array<int64_t, 3>> shapes = {{1, 40, 64}, {10, 100, 320}, {49, 65, 576}, {130, 47, 256}};
+    for (GGMLType t : {GGMLType::Q8_0, GGMLType::Q4_0}) {
+        uint32_t seed = 1300;
+        for (const auto& s : shapes) {
+            Problem p = make_problem(t, s[0], s[1], s[2], true, 3, 2, seed++);
+            p.w.packed = tp::pack_weights(p.w.ref(), nullptr);
+            tp::WeightRef w = p.w.ref(), wp = p.w.packed_ref();
+            w.residual_activations = wp.residual_activations = true;
+            std::vector<float> want(size_t(p.M * p.ldy), kSentinel);
+            tp::matmul_ref(p.x.data(), p.M, p.ldx, w, p.bias.data(), want.data(), p.ldy);
+            std::vector<float> once(size_t(p.M * p.ldy), kSentinel);  // the plain int8 product differs
+            tp::matmul_ref(p.x.data(), p.M, p.ldx, p.w.ref(), p.bias.data(), once.data(), p.ldy);
+            EXPECT_NE(0, std::memcmp(want.data(), once.data(), want.size() * sizeof(float)));
+            for (Isa isa : supported_isas()) {
+                tp::set_active_isa(isa);
+                for (tp::ThreadPool* pool : {static_cast<tp::ThreadPool*>(nullptr), &pool2})
+                    for (const tp::WeightRef* ref : {&w, &wp}) {
+                        std::vector<float> y(size_t(p.M * p.ldy), kSentinel);
+                        tp::matmul(p.x.data(), p.M, p.ldx, *ref, p.bias.data(), y.data(), p.ldy, pool);
+                        ASSERT_EQ(0, std::memcmp(y.data(), want.data(), y.size() * sizeof(float)))
+                            << describe(isa, t, s[0], s[1], s[2], true) << (pool ? " 2 threads" : " 1 thread")
+                            << (ref == &wp ? " packed" : "");
+                    }
+            }
+        }
+    }
+}
+
+// The point of the two passes: against the exact product with the same (dequantised) weights, on heavy-tailed
+// activations (an outlier per block sets its scale, as after GELU), the residual product is more than 100x closer
+// than one int8 pass (measured: 1.6 vs 0.005; f32 activations 0.0002). What remains is the residual's own rounding,
+// at most 1 / 508 of the first pass's step (16 bits of the block's largest value).
+TEST(ComputeFormats, ResidualActivationsAreNearlyF32Accurate) {
+    std::mt19937 rng(77);
+    const int64_t M = 10, N = 64, K = 2048;
+    const Weights wq = make_weights(GGMLType::Q8_0, N, K, rng);
+    std::vector<float> x = randv(size_t(M * K), rng, 0.1f);
+    for (size_t i = 0; i < x.size(); i += 29) x[i] *= 40.0f;  // outliers set each block's scale
+    std::vector<float> y8(size_t(M * N)), yr(size_t(M * N)), yf(size_t(M * N));
+    tp::WeightRef w = wq.ref();
+    tp::matmul(x.data(), M, K, w, nullptr, y8.data(), N, nullptr);
+    w.residual_activations = true;
+    tp::matmul(x.data(), M, K, w, nullptr, yr.data(), N, nullptr);
+    const tp::WeightRef wf{GGMLType::F32, wq.deq.data(), N, K};
+    tp::matmul(x.data(), M, K, wf, nullptr, yf.data(), N, nullptr);
+    double e8 = 0, er = 0, ef = 0;
+    for (int64_t m = 0; m < M; ++m)
+        for (int64_t n = 0; n < N; ++n) {
+            double exact = 0;
+            for (int64_t k = 0; k < K; ++k) exact += double(x[size_t(m * K + k)]) * wq.deq[size_t(n * K + k)];
+            const size_t i = size_t(m * N + n);
+            e8 = std::max(e8, std::fabs(y8[i] - exact));
+            er = std::max(er, std::fabs(yr[i] - exact));
+            ef = std::max(ef, std::fabs(yf[i] - exact));
+        }
+    std::printf("max |error| against the exact product: one int8 pass %.3g, two passes %.3g, f32 %.3g\n", e8, er, ef);
+    EXPECT_LT(er * 100, e8);
+    EXPECT_LT(ef, er);  // not f32: the residual's own rounding remains
+}
+
+TEST(ComputeFormats, ActivationBlockResidual) {
+    std::mt19937 rng(5);
+    std::vector<float> x = randv(32, rng), r(32);
+    int8_t q[32];
+    float d;
+    tp::quantize_act_block(x.data(), q, &d);
+    tp::act_block_residual(x.data(), r.data());
+    for (int i = 0; i < 32; ++i) {
+        EXPECT_EQ(r[size_t(i)], x[size_t(i)] - d * float(q[i])) << i;
+        EXPECT_LE(std::fabs(r[size_t(i)]), 0.5f * d * 1.0001f) << i;
+    }
+    std::vector<float> tiny(32, 1e-37f);  // d = 0: the residual is x itself
+    tp::act_block_residual(tiny.data(), r.data());
+    EXPECT_EQ(r[0], 1e-37f);
+    x[3] = std::numeric_limits<float>::infinity();
+    tp::act_block_residual(x.data(), r.data());
+    for (int i = 0; i < 32; ++i) EXPECT_TRUE(std::isnan(r[size_t(i)])) << i;
+}
+
 TEST(PackedWeights, LayoutSizesAndErrors) {
     std::mt19937 rng(3);
     const Weights w = make_weights(GGMLType::Q8_0, 37, 96, rng);

@@ -318,7 +318,10 @@ TEST(PolicyGoldenChecks, ANaNInOneStageFailsEveryCheckDownstream) {
 // sequence, which moves the actions far more than the weights' rounding does) and the actions move by the
 // quantization error. Bounds are about twice the worst case measured (README "Quantized models end to end"); q4_0's
 // largest single action error (1.49 of a possible 2) is not bounded, its mean error is. q8_0 / q4_0 quantise the
-// activations per 32-block too (kernels/kernels.h, compute formats): q8_0's kept sets lose up to 3 of 36 tokens.
+// activations per 32-block too (kernels/kernels.h, compute formats), in two passes in the layers nearest the votes
+// (runtime/tensor_table.h, uses_residual_activations), so q8_0 keeps the kept-set agreement it had with f32
+// activations (0.94; measured 0.971, one token of 34 / 35 on two cases; one int8 pass everywhere lost up to 3 of
+// 36, README "Int8 activations and the kept set").
 TEST(PolicyGoldenQuantized, F16Q8Q4StayWithinMeasuredBounds) {
     struct Bound {
         const char* type;
@@ -326,7 +329,7 @@ TEST(PolicyGoldenQuantized, F16Q8Q4StayWithinMeasuredBounds) {
         double mean_action_err;  // over the cases, the largest mean |action - reference|
         double min_overlap;      // over the cases, min |kept ∩ ref| / |kept ∪ ref|
     };
-    for (const Bound b : {Bound{"f16", 3e-3, 5e-4, 1.0}, Bound{"q8_0", 0.5, 0.07, 0.83},
+    for (const Bound b : {Bound{"f16", 3e-3, 5e-4, 1.0}, Bound{"q8_0", 0.5, 0.07, 0.94},
                           Bound{"q4_0", 2.0, 0.35, 0.7}}) {
         double worst_err = 0, worst_mean = 0, worst_overlap = 1;
         for (const std::string name : {"trained-tiny-224-0", "trained-tiny-224-1", "trained-tiny-224-2"}) {

@@ -69,3 +69,25 @@ TEST(TensorTable, ShapeMismatchNamesTheConfigKey) {
     }
     FAIL() << "v.conv.1.weight not expanded";
 }
+
+// The layers nearest the votes take two int8 activation passes (runtime/tensor_table.h): every matrix of the last
+// DaViT stage and the image projection, for Q8_0 / Q4_0 weights only; `inspect` and Model::kernel_layouts say so.
+TEST(TensorTable, ResidualActivationsInTheLastVisionStageAndProjection) {
+    for (bool full : {false, true}) {
+        const ModelConfig c = full ? ModelConfig::full() : ModelConfig::tiny();
+        const std::string last = "v.blk." + std::to_string(c.n_stages() - 1) + ".";
+        size_t n = 0;
+        for (const ModelTensor& t : model_tensors(c, 0)) {
+            if (!used_through_linear(*t.rule)) continue;
+            const bool want = t.name == "v.proj.weight" || t.name.rfind(last, 0) == 0;
+            for (GGMLType type : {GGMLType::Q8_0, GGMLType::Q4_0}) {
+                EXPECT_EQ(uses_residual_activations(c, t.name, type), want) << t.name;
+                EXPECT_EQ(kernel_layout(c, t.name, type).find("int8 x2 activations") != std::string::npos, want);
+            }
+            for (GGMLType type : {GGMLType::F32, GGMLType::F16, GGMLType::BF16})
+                EXPECT_FALSE(uses_residual_activations(c, t.name, type)) << t.name;
+            n += want;
+        }
+        EXPECT_EQ(n, 1u + 8u * size_t(c.davit_depths.back())) << "v.proj + 8 matrices per depth unit";
+    }
+}

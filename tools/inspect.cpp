@@ -215,7 +215,7 @@ TableCheck check_tensor_table(const tp::GGUFReader& r) {
             ++out.expected;
             if (const tp::GGUFTensorInfo* info = r.find_tensor(t.name)) {
                 out.role_of[t.name] = tp::role_name(t.rule->role);
-                if (tp::used_through_linear(*t.rule)) out.kernel_of[t.name] = tp::PackedWeights::layout_name(info->type);
+                if (tp::used_through_linear(*t.rule)) out.kernel_of[t.name] = tp::kernel_layout(cfg, t.name, info->type);
             } else if (t.required) {
                 out.missing_required.push_back(t.name);
             } else {
