@@ -1,6 +1,7 @@
 """`thinkproprio serve` under load, on loopback, bounded in count and time (ctest serve_load): 8 concurrent clients x
 50 requests with answers bitwise equal to serial ones and in order per connection; a client that disconnects
-mid-request, a slow reader, a stalled sender, and a flood beyond --max-queue leave the server serving the others."""
+mid-request, a slow reader, a stalled sender, and a flood beyond --max-queue leave the server serving the others;
+a pipelining client gets its turn, not the whole queue."""
 import asyncio
 import socket
 import time
@@ -63,6 +64,31 @@ class Load(unittest.TestCase):
                     self.assertEqual((await slow.receive())["actions"].tobytes(), ref[(1, 2)])
                 raw.close()
             run(go())
+
+    def test_a_pipelining_client_does_not_delay_the_others_by_its_queue(self):
+        # 60 pipelined requests of one client against 5 sequential ones of another, no bound reached: served in
+        # turn, each of the 5 waits (server_timing queue_ms) for about the one request running when it came, where
+        # a first-come queue would make the first of them wait for all 60
+        with Server("--contexts", 1, "--threads", 2, "--max-queue", 64, "--quiet") as s:
+            async def go():
+                async with Client(s.uri) as flood, Client(s.uri) as steady:
+                    packer, flood_infer = Packer(), []
+                    for r in range(60):
+                        await flood.send(packer.pack(observation(1, seed=r % N_SEEDS)))
+
+                    async def read_flood():
+                        for _ in range(60):
+                            flood_infer.append((await flood.receive())["server_timing"]["infer_ms"])
+                    reader = asyncio.create_task(read_flood())
+                    waits = [(await steady.infer(observation(0, seed=r)))["server_timing"]["queue_ms"]
+                             for r in range(5)]
+                    await reader
+                    return waits, flood_infer
+            waits, flood_infer = run(go())
+            bound = max(flood_infer) + 2 * float(np.median(flood_infer)) + 50
+            print("steady waits %s ms; flood requests took %.1f ms (median), %.1f (max); bound %.1f" %
+                  ([round(w, 1) for w in waits], np.median(flood_infer), max(flood_infer), bound))
+            self.assertLess(max(waits), bound)
 
     def test_flood_beyond_the_queue_bound(self):
         with Server("--contexts", 1, "--threads", 2, "--max-queue", 4, "--quiet") as s:
