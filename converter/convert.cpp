@@ -25,12 +25,21 @@
 #include "formats/checkpoint.h"
 #include "formats/gguf.h"
 #include "kernels/kernels.h"
+#include "runtime/prompt.h"
 #include "runtime/tokenizer.h"
 #include "shield/motion.h"
 
 namespace tp {
 
 GGMLType convert_type_from_name(const std::string& name) { return ggml_type_from_name(name); }
+
+void apply_quant_preset(ConvertOptions& opt, const std::string& name, bool type_given, bool embed_type_given) {
+    const QuantPreset& p = quant_preset(name);
+    opt.preset = p.name;
+    if (!type_given) opt.type = p.type;
+    if (!embed_type_given) opt.embed_type = p.embed_type;
+    for (const auto& [pattern, type] : p.overrides) opt.tensor_types.push_back({pattern, type, true});
+}
 
 namespace {
 
@@ -495,6 +504,7 @@ std::vector<Plan> plan_tensors(const NameTable& table, const Assignment& as, con
                                const std::string& config_source) {
     const auto& expected = table.expected();
     std::vector<Plan> plans;
+    std::vector<int> matched(opt.tensor_types.size(), 0), matched_f32_only(opt.tensor_types.size(), 0);
     for (size_t i = 0; i < expected.size(); ++i) {
         if (!as.tensor[i]) continue;
         const ExpectedTensor& e = expected[i];
@@ -512,6 +522,15 @@ std::vector<Plan> plan_tensors(const NameTable& table, const Assignment& as, con
             case TensorRole::Embed: p.type = opt.embed_type; break;
             default: p.type = GGMLType::F32; break;
         }
+        if (e.rule->role == TensorRole::Matrix || e.rule->role == TensorRole::Embed) {
+            if (const TensorTypeOverride* o = match_tensor_type(opt.tensor_types, e.gguf)) {
+                p.type = o->type;
+                ++matched[static_cast<size_t>(o - opt.tensor_types.data())];
+            }
+        } else {
+            for (size_t k = 0; k < opt.tensor_types.size(); ++k)
+                if (glob_matches(opt.tensor_types[k].pattern, e.gguf)) ++matched_f32_only[k];
+        }
         const GGMLTypeInfo* ti = ggml_type_info(static_cast<uint32_t>(p.type));
         if (ti && ti->block_size > 1 && p.out_shape.back() % ti->block_size != 0) {
             p.fallback = "row length " + std::to_string(p.out_shape.back()) + " is not a multiple of " +
@@ -519,6 +538,23 @@ std::vector<Plan> plan_tensors(const NameTable& table, const Assignment& as, con
             p.type = GGMLType::F16;
         }
         plans.push_back(std::move(p));
+    }
+    for (size_t k = 0; k < opt.tensor_types.size(); ++k) {
+        const TensorTypeOverride& o = opt.tensor_types[k];
+        if (matched[k] || o.from_preset) continue;
+        bool shadowed = false;  // it matches matrices, but an earlier pattern matched each of them first
+        for (const Plan& p : plans)
+            shadowed = shadowed || ((p.e->rule->role == TensorRole::Matrix || p.e->rule->role == TensorRole::Embed) &&
+                                    glob_matches(o.pattern, p.e->gguf));
+        if (shadowed)
+            fail("--tensor-type '", o.text(), "': every matrix pattern '", o.pattern,
+                 "' matches is taken by an earlier pattern (the first match wins)");
+        if (matched_f32_only[k])
+            fail("--tensor-type '", o.text(), "': pattern '", o.pattern, "' matches only tensors that are always "
+                 "stored as f32 (vectors, convolutions, tables: ", matched_f32_only[k], " of them); types apply to "
+                 "matrices and the word embedding");
+        fail("--tensor-type '", o.text(), "': pattern '", o.pattern, "' matches no tensor of ", opt.input,
+             " (names as in `thinkproprio inspect`, e.g. t.blk.0.attn_q.weight; docs/gguf-layout.md)");
     }
     return plans;
 }
@@ -592,6 +628,14 @@ void write_metadata(GGUFWriter& w, const ConvertOptions& opt, const Checkpoint& 
         rmse.push_back(static_cast<float>(p.rel_rmse));
         mx.push_back(static_cast<float>(p.rel_max));
     }
+    w.set("thinkproprio.quant.type", GGUFValue::str(ggml_type_name(opt.type)));
+    w.set("thinkproprio.quant.embed_type", GGUFValue::str(ggml_type_name(opt.embed_type)));
+    if (!opt.preset.empty()) w.set("thinkproprio.quant.preset", GGUFValue::str(opt.preset));
+    if (!opt.tensor_types.empty()) {
+        std::vector<std::string> overrides;
+        for (const TensorTypeOverride& o : opt.tensor_types) overrides.push_back(o.text());
+        w.set("thinkproprio.quant.overrides", GGUFValue::arr_str(overrides));
+    }
     w.set("thinkproprio.quant.names", GGUFValue::arr_str(names));
     w.set("thinkproprio.quant.rmse", GGUFValue::arr_f32(rmse));
     w.set("thinkproprio.quant.max_abs", GGUFValue::arr_f32(mx));
@@ -634,6 +678,24 @@ size_t add_precomputed(GGUFWriter& w, const ModelConfig& cfg, const std::vector<
     };
     add_precomputed_tables(cfg, get_f32, w);
     return w.n_tensors() - before;
+}
+
+// Step 5e: when the word embedding is stored compressed, the f32 rows the prompt and the proprio tokens use most
+// (precompute.h, exact_embedding_row_ids), so the selector's guide rows and the encoder's input rows are the
+// checkpoint's values for those ids. Returns the number of rows (0: none written).
+size_t add_exact_rows(GGUFWriter& w, const ModelConfig& cfg, const ConvertOptions& opt, const std::vector<Plan>& plans,
+                      const TokenizerData& tok, int64_t flow_id, const Checkpoint& ck) {
+    if (opt.embed_f32_rows <= 0) return 0;
+    const Plan* embd = nullptr;
+    for (const Plan& p : plans)
+        if (p.e->gguf == "t.tok_embd") embd = &p;
+    if (!embd || embd->type == GGMLType::F32) return 0;
+    const Tokenizer tokenizer(tok);
+    const std::vector<int32_t> template_ids =
+        tokenizer.encode(build_prompt(kPromptTemplate, ""), cfg.max_text_length);
+    const std::vector<int64_t> ids = exact_embedding_row_ids(cfg, opt.embed_f32_rows, template_ids, flow_id);
+    add_exact_embedding_rows(cfg, ids, load_values(*embd, opt.input, ck), w);
+    return ids.size();
 }
 
 }  // namespace
@@ -694,6 +756,8 @@ ConvertReport convert_checkpoint(const ConvertOptions& opt, std::FILE* log_file)
     write_metadata(w, opt, *src.ck, cfg, motion, tok, flow_id, plans, rep.dropped);
     rep.n_params = add_source_tensors(w, plans, file, *src.ck);
     rep.n_precomputed = add_precomputed(w, cfg, plans, file, *src.ck);
+    rep.n_exact_embd_rows = add_exact_rows(w, cfg, opt, plans, tok, flow_id, *src.ck);
+    if (rep.n_exact_embd_rows > 0) ++rep.n_precomputed;
     Progress write_bar(opt.progress && !opt.quiet, "writing");
     w.write(opt.output, [&](size_t i, size_t n) { write_bar.update(i, n); });
 

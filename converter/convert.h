@@ -9,11 +9,13 @@
 //      (a config that says otherwise is an error); the safety shield's motion model: --motion FILE, else CALVIN's
 //   4. classify every source key (mapped / alias / dropped / error), check every tensor's shape against the config
 //      (errors name the config key), require every required tensor
-//   4b. plan each tensor's layout and storage type (--type for matrices, --embed-type for the word embedding, f32
-//      otherwise; f16 when a block type's block does not divide the row)
+//   4b. plan each tensor's layout and storage type (the first --tensor-type / preset pattern that matches, else
+//      --type for matrices and --embed-type for the word embedding; f32 otherwise; f16 when a block type's block
+//      does not divide the row; converter/tensor_types.h). A user pattern that matches nothing is an error.
 //   5. measure every tensor's conversion error (first pass over the data; values must be finite; up to 4 threads),
 //      then write the GGUF file streaming tensor by tensor from the mapping (second pass), with the metadata, the
-//      tokenizer and the precomputed pre.* tables
+//      tokenizer and the precomputed pre.* tables (with the exact f32 embedding rows when the embedding is stored
+//      compressed, --embed-f32-rows)
 // Every error is a tp::Error naming the file and the tensor or key; no output (and no temporary) file is left behind.
 #pragma once
 #include <cstdint>
@@ -22,16 +24,27 @@
 #include <string>
 #include <vector>
 
+#include "converter/tensor_types.h"
 #include "formats/ggml_types.h"
 #include "runtime/config.h"
 
 namespace tp {
+
+constexpr int kDefaultEmbedF32Rows = 8192;
 
 struct ConvertOptions {
     std::string input;
     std::string output;
     GGMLType type = GGMLType::F32;         // 2-D weight matrices
     GGMLType embed_type = GGMLType::Q8_0;  // the shared word embedding
+    // --tensor-type PATTERN=TYPE in the order given, then the preset's (apply_quant_preset); first match wins
+    std::vector<TensorTypeOverride> tensor_types;
+    std::string preset;          // --preset NAME, recorded in the metadata ("" none)
+    // --embed-f32-rows N: when the word embedding is stored in another type than f32, the file also holds the f32
+    // rows of ids 0 .. N-1, of the prompt template, of the proprio bins and of <Flow> (pre.tok_embd_rows;
+    // precompute.h), which the runtime reads instead. 0: no such table. The default is chosen by measurement
+    // (README.md, "Quantization").
+    int embed_f32_rows = kDefaultEmbedF32Rows;
     std::string config_path;     // --config
     std::string stats_path;      // --stats
     std::string tokenizer_path;  // --tokenizer (default: tokenizer.json beside the checkpoint)
@@ -65,6 +78,7 @@ struct ConvertReport {
     std::vector<std::string> dropped;      // source keys
     std::map<std::string, int> dropped_groups;
     size_t n_precomputed = 0;
+    size_t n_exact_embd_rows = 0;  // rows of pre.tok_embd_rows (0: none)
     int64_t n_params = 0;   // elements of all tensors in the file
     uint64_t bytes = 0;     // size of the output file
     double seconds = 0.0;
@@ -72,6 +86,10 @@ struct ConvertReport {
 };
 
 GGMLType convert_type_from_name(const std::string& name);  // f32 f16 bf16 q8_0 q4_0; throws naming the text
+
+// Sets opt.preset and appends the preset's patterns after opt.tensor_types (so the user's win); its --type and
+// --embed-type replace opt's unless the user gave them. Throws naming an unknown preset.
+void apply_quant_preset(ConvertOptions& opt, const std::string& name, bool type_given, bool embed_type_given);
 
 // Runs the pipeline, one function per step above (converter/convert.cpp). The run's messages (where the config
 // came from, the mode, tied aliases, warnings) go to `log` unless opt.quiet; the progress bars go to stderr when

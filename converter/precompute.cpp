@@ -2,6 +2,7 @@
 // point at the source's f32 values, so a table and the run-time computation it replaces agree bit for bit.
 #include "converter/precompute.h"
 
+#include <algorithm>
 #include <cstring>
 #include <map>
 #include <memory>
@@ -119,6 +120,36 @@ void add_precomputed_tables(const ModelConfig& cfg,
         }
         add("pre.prop_guide", prop_guide);
     }
+}
+
+std::vector<int64_t> exact_embedding_row_ids(const ModelConfig& cfg, int n_first,
+                                             const std::vector<int32_t>& template_ids, int64_t flow_id) {
+    std::vector<int64_t> ids;
+    for (int64_t i = 0; i < std::min<int64_t>(n_first, cfg.vocab_rows); ++i) ids.push_back(i);
+    for (int32_t t : template_ids) ids.push_back(t);
+    if (!cfg.flower_mode)
+        for (int b = 0; b < cfg.n_bins; ++b) ids.push_back(cfg.vocab_V - 1 - b);
+    ids.push_back(flow_id);
+    std::sort(ids.begin(), ids.end());
+    ids.erase(std::unique(ids.begin(), ids.end()), ids.end());
+    for (int64_t id : ids)
+        if (id < 0 || id >= cfg.vocab_rows) fail("exact embedding rows: token id ", id, " outside the vocabulary");
+    return ids;
+}
+
+void add_exact_embedding_rows(const ModelConfig& cfg, const std::vector<int64_t>& ids, const std::vector<float>& embd,
+                              GGUFWriter& w) {
+    const int64_t D = cfg.text_d;
+    if (static_cast<int64_t>(embd.size()) != static_cast<int64_t>(cfg.vocab_rows) * D)
+        fail("exact embedding rows: t.tok_embd has ", embd.size(), " values, expected ", cfg.vocab_rows, " x ", D);
+    std::vector<float> rows(ids.size() * static_cast<size_t>(D));
+    std::vector<GGUFValue> id_values;
+    for (size_t i = 0; i < ids.size(); ++i) {
+        std::memcpy(&rows[i * D], &embd[static_cast<size_t>(ids[i] * D)], sizeof(float) * D);
+        id_values.push_back(GGUFValue::i32(static_cast<int32_t>(ids[i])));
+    }
+    w.set("thinkproprio.precomputed.embd_row_ids", GGUFValue::arr(GGUFType::INT32, id_values));
+    add_table(w, "pre.tok_embd_rows", {D, static_cast<int64_t>(ids.size())}, rows);
 }
 
 }  // namespace tp

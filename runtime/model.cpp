@@ -62,9 +62,10 @@ class TensorBinder {
 public:
     // pack_pool: pre-pack every matrix used through linear() (null: keep the file's rows). layouts: (name, kernel
     // panel layout) of each of those matrices, packed or not.
-    TensorBinder(const GGUFReader& r, const ModelConfig& c, int n_time_grid, std::list<std::vector<float>>& made,
-                 ThreadPool* pack_pool, std::vector<std::pair<std::string, std::string>>& layouts) {
-        for (const ModelTensor& want : model_tensors(c, n_time_grid)) {
+    TensorBinder(const GGUFReader& r, const ModelConfig& c, int n_time_grid, int n_embd_rows,
+                 std::list<std::vector<float>>& made, ThreadPool* pack_pool,
+                 std::vector<std::pair<std::string, std::string>>& layouts) {
+        for (const ModelTensor& want : model_tensors(c, n_time_grid, n_embd_rows)) {
             Tensor t;
             t.name = want.name;
             t.shape = want.shape;
@@ -143,10 +144,25 @@ std::unique_ptr<Model> Model::load(const std::string& path, bool prepack) {
         for (const GGUFValue& e : g->array) a.t_grid.push_back(static_cast<float>(e.f));
     }
     const int T = static_cast<int>(a.t_grid.size());
+    // Ids whose word-embedding rows pre.tok_embd_rows holds in f32 (docs/gguf-layout.md, "Exact embedding rows").
+    std::vector<int64_t> embd_ids;
+    if (r.find("thinkproprio.precomputed.embd_row_ids")) {
+        embd_ids = r.get_i64_array("thinkproprio.precomputed.embd_row_ids");
+        if (embd_ids.empty()) fail(path, ": thinkproprio.precomputed.embd_row_ids is empty");
+        for (size_t i = 0; i < embd_ids.size(); ++i) {
+            if (embd_ids[i] < 0 || embd_ids[i] >= c.vocab_rows)
+                fail(path, ": thinkproprio.precomputed.embd_row_ids[", i, "] = ", embd_ids[i], " is outside [0, ",
+                     c.vocab_rows, ")");
+            if (i > 0 && embd_ids[i] <= embd_ids[i - 1])
+                fail(path, ": thinkproprio.precomputed.embd_row_ids[", i, "] = ", embd_ids[i],
+                     " does not follow ", embd_ids[i - 1], " (ids must be strictly increasing)");
+        }
+    }
     std::unique_ptr<ThreadPool> pack_pool;
     if (prepack && prepack_enabled())
         pack_pool = std::make_unique<ThreadPool>(int(std::clamp(std::thread::hardware_concurrency(), 1u, 8u)));
-    const TensorBinder L(r, c, T, m->made_tables_, pack_pool.get(), m->kernel_layouts_);
+    const TensorBinder L(r, c, T, static_cast<int>(embd_ids.size()), m->made_tables_, pack_pool.get(),
+                         m->kernel_layouts_);
 
     // ---- vision
     for (int s = 0; s < c.n_stages(); ++s) {
@@ -191,6 +207,12 @@ std::unique_ptr<Model> Model::load(const std::string& path, bool prepack) {
 
     // ---- text encoder
     m->text.tok_embd = L.get("t.tok_embd");
+    if (!embd_ids.empty()) {
+        m->text.tok_embd_rows = L.get("pre.tok_embd_rows");
+        m->text.tok_embd_row_of.assign(static_cast<size_t>(c.vocab_rows), -1);
+        for (size_t i = 0; i < embd_ids.size(); ++i)
+            m->text.tok_embd_row_of[static_cast<size_t>(embd_ids[i])] = static_cast<int32_t>(i);
+    }
     m->text.flow_embd = L.get("t.flow_embd");
     m->text.pos_embd = L.get("t.pos_embd");
     m->text.embd_norm_w = L.get("t.embd_norm.weight");
@@ -282,6 +304,13 @@ std::unique_ptr<Model> Model::load(const std::string& path, bool prepack) {
     if (c.act_window > c.query_seq_len)
         fail(path, ": act_window ", c.act_window, " exceeds the RoPE table length ", c.query_seq_len);
     return m;
+}
+
+void TextWeights::token_row(int64_t id, float* dst) const {
+    if (id >= 0 && static_cast<size_t>(id) < tok_embd_row_of.size() && tok_embd_row_of[static_cast<size_t>(id)] >= 0)
+        tok_embd_rows.row_f32(tok_embd_row_of[static_cast<size_t>(id)], dst);
+    else
+        tok_embd.row_f32(id, dst);
 }
 
 }  // namespace tp

@@ -36,6 +36,12 @@ struct EncoderLayerWeights {
 
 struct TextWeights {
     Tensor tok_embd, flow_embd, pos_embd, embd_norm_w, embd_norm_b;  // flow_embd absent = row flow_token_id of tok_embd
+    // pre.tok_embd_rows: f32 rows for the ids of thinkproprio.precomputed.embd_row_ids; row_of[id] is the id's row
+    // there, or -1 (then t.tok_embd holds it). Empty when the file has no such table.
+    Tensor tok_embd_rows;
+    std::vector<int32_t> tok_embd_row_of;
+    // The embedding row of token `id` as f32: from pre.tok_embd_rows when it holds the id, else from t.tok_embd.
+    void token_row(int64_t id, float* dst) const;
     std::vector<EncoderLayerWeights> layers;
 };
 

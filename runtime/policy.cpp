@@ -20,9 +20,9 @@ double ms_since(Clock::time_point t0) {
     return std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
 }
 
-void embed_rows(const Tensor& table, const std::vector<int32_t>& ids, int D, std::vector<float>& out) {
+void embed_rows(const TextWeights& text, const std::vector<int32_t>& ids, int D, std::vector<float>& out) {
     out.resize(ids.size() * static_cast<size_t>(D));
-    for (size_t i = 0; i < ids.size(); ++i) table.row_f32(ids[i], &out[i * D]);
+    for (size_t i = 0; i < ids.size(); ++i) text.token_row(ids[i], &out[i * D]);
 }
 
 // The cross-attention inputs of every block: a corrupt k_proj / v_proj shows here, before any velocity.
@@ -130,7 +130,7 @@ void policy_encode(const Model& m, PolicyState& st, const Observation& obs, cons
 
     // ---- 3. text and proprio embeddings, selector, encoder sequence (spec 9.6 / 9.7)
     t0 = Clock::now();
-    embed_rows(m.text.tok_embd, out.token_ids, D, st.text_embd);
+    embed_rows(m.text, out.token_ids, D, st.text_embd);
     const int L = static_cast<int>(out.token_ids.size());
     const int n_prop = static_cast<int>(out.proprio_ids.size());
     std::vector<float>& flow = st.flow_embd;
@@ -138,14 +138,14 @@ void policy_encode(const Model& m, PolicyState& st, const Observation& obs, cons
     if (m.text.flow_embd.present())
         std::memcpy(flow.data(), m.text.flow_embd.f32(), sizeof(float) * D);
     else
-        m.text.tok_embd.row_f32(m.flow_token_id(), flow.data());
+        m.text.token_row(m.flow_token_id(), flow.data());
     check_stage_finite("prompt token embeddings", st.text_embd.data(), st.text_embd.size(), D, "prompt token");
     check_stage_finite("<Flow> token embedding", flow.data(), flow.size(), D, "row");
 
     st.sequence.clear();
     auto append = [&](const float* rows, int n) { st.sequence.insert(st.sequence.end(), rows, rows + static_cast<size_t>(n) * D); };
     if (m.has_selector()) {
-        embed_rows(m.text.tok_embd, out.proprio_ids, D, st.prop_embd);
+        embed_rows(m.text, out.proprio_ids, D, st.prop_embd);
         st.prop_guide.resize(static_cast<size_t>(n_prop) * D);
         if (m.selector.prop_guide_table.present()) {
             for (int k = 0; k < n_prop; ++k)

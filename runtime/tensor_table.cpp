@@ -57,7 +57,7 @@ constexpr IndexRange N = IndexRange::None, S = IndexRange::Stage, SB = IndexRang
                      TL = IndexRange::TextLayer, DL = IndexRange::DitLayer;
 constexpr TensorRole MAT = TensorRole::Matrix, EMB = TensorRole::Embed, VEC = TensorRole::Vector,
                      CONV = TensorRole::Conv, TAB = TensorRole::Table;
-constexpr unsigned OPT = kOptional, TPM = kThinkProprio, PRE = kPrecomputed, TG = kTimeGrid;
+constexpr unsigned OPT = kOptional, TPM = kThinkProprio, PRE = kPrecomputed, TG = kTimeGrid, ERW = kEmbdRows;
 constexpr Absent REQ = Absent::NotAllowed;
 
 // The DaViT sub-block rules, for `blk` (sp = spatial block, ch = channel block).
@@ -172,6 +172,10 @@ const std::vector<TensorRule>& tensor_rules() {
         {"pre.cond", N, TAB, "T,E", PRE | TG, REQ},
         {"pre.blk.{b}.mod", DL, TAB, "T,6E", PRE | TG, REQ},
         {"pre.prop_guide", N, TAB, "NB,D", TPM | PRE | OPT, Absent::ComputedAtRunTime},
+        // f32 rows of the word embedding for the ids in thinkproprio.precomputed.embd_row_ids (the prompt template's,
+        // the most frequent ones, the proprio bins', <Flow>): the runtime reads those ids from here, every other id
+        // from t.tok_embd (docs/gguf-layout.md, "Exact embedding rows")
+        {"pre.tok_embd_rows", N, TAB, "ER,D", PRE | ERW, REQ},
     };
     return rules;
 }
@@ -221,7 +225,8 @@ std::string tensor_name(const std::string& pattern, int s, int j, int b) {
 namespace {
 
 // Evaluates one symbolic dimension; `from` receives the config key it comes from.
-int64_t eval_dim(const std::string& sym, const ModelConfig& c, int s, int n_time_grid, std::string* from) {
+int64_t eval_dim(const std::string& sym, const ModelConfig& c, int s, int n_time_grid, int n_embd_rows,
+                 std::string* from) {
     auto sidx = [&](const char* key) { return std::string(key) + "[" + std::to_string(s) + "]"; };
     auto need_stage = [&]() {
         if (s < 0 || s >= c.n_stages()) fail("tensor table: symbol ", sym, " used outside a stage rule");
@@ -276,13 +281,15 @@ int64_t eval_dim(const std::string& sym, const ModelConfig& c, int s, int n_time
     if (sym == "A") { *from = "action_dim"; return c.action_dim; }
     if (sym == "NB") { *from = "n_bins"; return c.n_bins; }
     if (sym == "T") { *from = "the length of thinkproprio.precomputed.t_grid"; return n_time_grid; }
+    if (sym == "ER") { *from = "the length of thinkproprio.precomputed.embd_row_ids"; return n_embd_rows; }
     fail("tensor table: unknown shape symbol '", sym, "'");
 }
 
-void add_expanded(const TensorRule& r, const ModelConfig& c, int n_time_grid, int s, int j, int b,
+void add_expanded(const TensorRule& r, const ModelConfig& c, int n_time_grid, int n_embd_rows, int s, int j, int b,
                   std::vector<ModelTensor>* out) {
     if ((r.flags & kThinkProprio) && c.flower_mode) return;
     if ((r.flags & kTimeGrid) && n_time_grid <= 0) return;
+    if ((r.flags & kEmbdRows) && n_embd_rows <= 0) return;
     ModelTensor t;
     t.name = tensor_name(r.name, s, j, b);
     t.rule = &r;
@@ -294,7 +301,7 @@ void add_expanded(const TensorRule& r, const ModelConfig& c, int n_time_grid, in
     std::string sym;
     while (std::getline(ss, sym, ',')) {
         std::string from;
-        t.shape.push_back(eval_dim(sym, c, s, n_time_grid, &from));
+        t.shape.push_back(eval_dim(sym, c, s, n_time_grid, n_embd_rows, &from));
         t.dim_from.push_back(from);
     }
     if (t.name.size() > 63) fail("tensor table: GGUF name ", t.name, " is longer than 63 bytes");
@@ -303,7 +310,7 @@ void add_expanded(const TensorRule& r, const ModelConfig& c, int n_time_grid, in
 
 }  // namespace
 
-std::vector<ModelTensor> model_tensors(const ModelConfig& c, int n_time_grid) {
+std::vector<ModelTensor> model_tensors(const ModelConfig& c, int n_time_grid, int n_embd_rows) {
     std::vector<ModelTensor> out;
     const auto& rules = tensor_rules();
     bool vision_done = false, text_done = false, dit_done = false;
@@ -313,25 +320,25 @@ std::vector<ModelTensor> model_tensors(const ModelConfig& c, int n_time_grid) {
             vision_done = true;
             for (int s = 0; s < c.n_stages(); ++s) {
                 for (const TensorRule& q : rules)
-                    if (q.range == IndexRange::Stage) add_expanded(q, c, n_time_grid, s, -1, -1, &out);
+                    if (q.range == IndexRange::Stage) add_expanded(q, c, n_time_grid, n_embd_rows, s, -1, -1, &out);
                 for (int j = 0; j < c.davit_depths[s]; ++j)
                     for (const TensorRule& q : rules)
-                        if (q.range == IndexRange::StageBlock) add_expanded(q, c, n_time_grid, s, j, -1, &out);
+                        if (q.range == IndexRange::StageBlock) add_expanded(q, c, n_time_grid, n_embd_rows, s, j, -1, &out);
             }
         } else if (r.range == IndexRange::TextLayer) {
             if (text_done) continue;
             text_done = true;
             for (int b = 0; b < c.text_layers; ++b)
                 for (const TensorRule& q : rules)
-                    if (q.range == IndexRange::TextLayer) add_expanded(q, c, n_time_grid, -1, -1, b, &out);
+                    if (q.range == IndexRange::TextLayer) add_expanded(q, c, n_time_grid, n_embd_rows, -1, -1, b, &out);
         } else if (r.range == IndexRange::DitLayer) {
             if (dit_done) continue;
             dit_done = true;
             for (int b = 0; b < c.dit_layers; ++b)
                 for (const TensorRule& q : rules)
-                    if (q.range == IndexRange::DitLayer) add_expanded(q, c, n_time_grid, -1, -1, b, &out);
+                    if (q.range == IndexRange::DitLayer) add_expanded(q, c, n_time_grid, n_embd_rows, -1, -1, b, &out);
         } else {
-            add_expanded(r, c, n_time_grid, -1, -1, -1, &out);
+            add_expanded(r, c, n_time_grid, n_embd_rows, -1, -1, -1, &out);
         }
     }
     return out;

@@ -13,7 +13,8 @@
 //   3Vs = 3*Vs   Ms = int(mlp_ratio*Vs)   Vl = davit_dims[last]   Vl/2
 //   D = text_d   F = text_ffn   R = vocab_rows   P = max_positions + pos_offset   PR = pos_embed_rows   TM = temporal_max
 //   E = dit_dim  3E 6E 9E   L = lora_dim   H = dit_mlp_hidden   hd = dit_head_dim   hd/2   Q = query_seq_len
-//   FE = freq_emb_size   A = action_dim   NB = n_bins   T = length of thinkproprio.precomputed.t_grid   and literals.
+//   FE = freq_emb_size   A = action_dim   NB = n_bins   T = length of thinkproprio.precomputed.t_grid
+//   ER = length of thinkproprio.precomputed.embd_row_ids   and literals.
 #pragma once
 #include <cstdint>
 #include <string>
@@ -42,6 +43,7 @@ enum TensorRuleFlags : unsigned {
     kThinkProprio = 1u << 1,  // only in ThinkProprio mode (flower_mode false); never expected in FLOWER mode
     kPrecomputed = 1u << 2,   // made by the converter from other tensors (converter/precompute.cpp), no source key
     kTimeGrid = 1u << 3,      // present exactly when the file has thinkproprio.precomputed.t_grid (uses symbol T)
+    kEmbdRows = 1u << 4,      // present exactly when the file has thinkproprio.precomputed.embd_row_ids (symbol ER)
 };
 
 // What the runtime uses in place of an absent optional tensor.
@@ -96,9 +98,9 @@ struct ModelTensor {
 };
 
 // The table expanded for a config: selector rules only when !cfg.flower_mode, kTimeGrid rules only when
-// n_time_grid > 0 (then required). Vision rules are interleaved per stage (conv, then its blocks), text and DiT rules
+// n_time_grid > 0 (then required), kEmbdRows rules only when n_embd_rows > 0 (then required). Vision rules are interleaved per stage (conv, then its blocks), text and DiT rules
 // per layer, each in table order. Throws tp::Error for an impossible config (call cfg.validate first).
-std::vector<ModelTensor> model_tensors(const ModelConfig& cfg, int n_time_grid);
+std::vector<ModelTensor> model_tensors(const ModelConfig& cfg, int n_time_grid, int n_embd_rows = 0);
 
 // "dim 1 is 7 but config davit_dims[0] gives 8" for the first dim where `got` differs from t.shape ("3 dims instead
 // of 4" when the rank differs); "" when they agree.

@@ -88,7 +88,7 @@ std::string model_for(const json& meta, const std::string& type = "f32") {
     if (models.count(mkey)) return models[mkey];
     const std::string gguf = tp_test::temp_dir("golden-model") + "/model-" + type + ".gguf";
     auto r = tp_test::run(tp_test::cli() + " convert '" + ckpts[key] + "' --out '" + gguf + "' --type " + type +
-                          " --embed-type " + type + " --quiet --tokenizer '" + tp_test::source_dir() +
+                          " --embed-type " + type + " --embed-f32-rows 0 --quiet --tokenizer '" + tp_test::source_dir() +
                           "/tests/data/florence2/tokenizer.json'");
     if (r.exit_code != 0) throw std::runtime_error("convert failed: " + r.err);
     models[mkey] = gguf;

@@ -17,29 +17,36 @@ TEST(TensorTable, OptionalExactlyWhenADefaultIsNamed) {
         if (loader_makes_table(r.absent)) {
             EXPECT_EQ(r.role, TensorRole::Table) << r.name;
         }
-        if (r.flags & kTimeGrid) {
+        if (r.flags & (kTimeGrid | kEmbdRows)) {
             EXPECT_TRUE(r.flags & kPrecomputed) << r.name;
+            EXPECT_FALSE(r.flags & kOptional) << r.name << ": present exactly when its metadata is";
         }
         EXPECT_EQ(&tensor_rule(r.name), &r);
     }
 }
 
-TEST(TensorTable, ExpandsForTinyAndFullWithAndWithoutTimeGrid) {
+TEST(TensorTable, ExpandsForTinyAndFullWithAndWithoutTimeGridAndExactEmbeddingRows) {
     for (bool full : {false, true})
         for (bool flower : {false, true})
-            for (int grid : {0, 4}) {
+            for (int grid : {0, 4})
+              for (int embd_rows : {0, 300}) {
                 ModelConfig c = full ? ModelConfig::full() : ModelConfig::tiny();
                 c.flower_mode = flower;
                 std::set<std::string> names;
-                size_t time_grid = 0, selector = 0;
-                for (const ModelTensor& t : model_tensors(c, grid)) {
+                size_t time_grid = 0, selector = 0, exact_rows = 0;
+                for (const ModelTensor& t : model_tensors(c, grid, embd_rows)) {
                     EXPECT_TRUE(names.insert(t.name).second) << "twice: " << t.name;
                     EXPECT_LE(t.name.size(), 63u) << t.name;
                     EXPECT_EQ(t.shape.size(), t.dim_from.size()) << t.name;
                     for (int64_t d : t.shape) EXPECT_GT(d, 0) << t.name;
                     time_grid += (t.rule->flags & kTimeGrid) != 0;
                     selector += (t.rule->flags & kThinkProprio) != 0;
+                    if (t.rule->flags & kEmbdRows) {
+                        ++exact_rows;
+                        EXPECT_EQ(t.shape, (std::vector<int64_t>{embd_rows, c.text_d})) << t.name;
+                    }
                 }
+                EXPECT_EQ(exact_rows, embd_rows ? 1u : 0u);
                 EXPECT_EQ(time_grid, grid ? 2u + c.dit_layers : 0u);
                 EXPECT_EQ(selector, flower ? 0u : 8u);  // 7 selector tensors + pre.prop_guide
             }

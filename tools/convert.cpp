@@ -1,4 +1,5 @@
 // thinkproprio convert IN --out MODEL.gguf [--type f32|f16|bf16|q8_0|q4_0] [--embed-type f32|f16|bf16|q8_0|q4_0]
+//     [--tensor-type PATTERN=TYPE ...] [--preset NAME]
 //     [--config FILE.json] [--stats FILE.json] [--tokenizer tokenizer.json] [--map FILE] [--motion FILE.json] [--ema]
 //     [--allow-unknown] [--allow-unknown-pickle-globals] [--force] [--verbose] [--quiet]
 // See converter/convert.h for the pipeline and docs/gguf-layout.md for the output; this file prints the report.
@@ -69,12 +70,29 @@ int run_convert(int argc, char** argv) {
     std::string type = "f32", embed_type = "q8_0";
     app.add_option("input", opt.input, "source checkpoint")->required();
     app.add_option("--out,-o", opt.output, "output GGUF file")->required();
-    const std::vector<std::string> types = {"f32", "f16", "bf16", "q8_0", "q4_0"};
+    const std::vector<std::string>& types = tp::tensor_type_names();
     app.add_option("--type", type, "2-D weight matrices (1-D tensors, convs and small tables stay f32)")
         ->check(CLI::IsMember(types))
         ->capture_default_str();
     app.add_option("--embed-type", embed_type, "the shared word embedding (vocab_rows x text_d)")
         ->check(CLI::IsMember(types))
+        ->capture_default_str();
+    std::vector<std::string> tensor_types;
+    app.add_option("--tensor-type", tensor_types,
+                   "PATTERN=TYPE (repeatable): store the matrices / word embedding whose GGUF name matches the glob "
+                   "PATTERN (e.g. 't.blk.*.ffn_*=q4_0', names as `inspect` shows them) as TYPE; the first matching "
+                   "pattern wins, over --preset, --type and --embed-type; a pattern matching nothing is an error")
+        ->expected(1)
+        ->multi_option_policy(CLI::MultiOptionPolicy::TakeAll);
+    std::string preset;
+    std::string preset_help = "a named set of types (explicit --type, --embed-type and --tensor-type win):";
+    for (const tp::QuantPreset& p : tp::quant_presets())
+        preset_help += std::string("\n  ") + p.name + ": " + p.summary;
+    app.add_option("--preset", preset, preset_help);
+    app.add_option("--embed-f32-rows", opt.embed_f32_rows,
+                   "when the word embedding is not f32: also store the f32 rows of ids 0..N-1, the prompt template, "
+                   "the proprio bins and <Flow>, read instead of the compressed ones (0: none)")
+        ->check(CLI::NonNegativeNumber)
         ->capture_default_str();
     app.add_option("--config", opt.config_path, "configuration JSON (spec 10.1); overrides what the checkpoint has");
     app.add_option("--stats", opt.stats_path,
@@ -98,6 +116,14 @@ int run_convert(int argc, char** argv) {
     tp_cli::parse_or_exit(app, argc, argv);
     opt.type = tp::convert_type_from_name(type);
     opt.embed_type = tp::convert_type_from_name(embed_type);
+    try {
+        for (const std::string& a : tensor_types) opt.tensor_types.push_back(tp::parse_tensor_type_override(a));
+        if (!preset.empty())
+            tp::apply_quant_preset(opt, preset, app.count("--type") > 0, app.count("--embed-type") > 0);
+    } catch (const tp::Error& e) {  // a bad argument: one line, exit 2, as CLI11's own checks
+        std::fprintf(stderr, "%s: %s (see --help)\n", app.get_name().c_str(), e.what());
+        return 2;
+    }
     opt.progress = ::isatty(2) != 0;
     const tp::ConvertReport rep = tp::convert_checkpoint(opt, stdout);
     if (!opt.quiet) print_report(rep, opt, stdout);

@@ -210,8 +210,11 @@ TableCheck check_tensor_table(const tp::GGUFReader& r) {
         cfg.validate(r.path());
         if (const GGUFValue* g = r.find("thinkproprio.precomputed.t_grid"))
             n_time_grid = static_cast<int>(g->array.size());
+        int n_embd_rows = 0;
+        if (const GGUFValue* g = r.find("thinkproprio.precomputed.embd_row_ids"))
+            n_embd_rows = static_cast<int>(g->array.size());
         out.checked = true;
-        for (const tp::ModelTensor& t : tp::model_tensors(cfg, n_time_grid)) {
+        for (const tp::ModelTensor& t : tp::model_tensors(cfg, n_time_grid, n_embd_rows)) {
             ++out.expected;
             if (const tp::GGUFTensorInfo* info = r.find_tensor(t.name)) {
                 out.role_of[t.name] = tp::role_name(t.rule->role);
