@@ -27,7 +27,14 @@ foreach(folder IN LISTS TP_LAYER_FOLDERS)
   list(FILTER sources EXCLUDE REGEX "/node_modules/")
   foreach(src IN LISTS sources)
     get_filename_component(src_dir "${TP_ROOT}/${src}" DIRECTORY)
-    file(STRINGS "${TP_ROOT}/${src}" lines)
+    # One list element per line. Read as CMake lists, the raw lines would hide includes: the lines between an
+    # unbalanced "[" (a comment's "[0, n)") and the next "]" become one element, and a "\" or ";" joins or splits
+    # lines (and shifts the line numbers). None of these characters matters to an include, so they become "_".
+    file(READ "${TP_ROOT}/${src}" text)
+    foreach(special "\\" "[" "]" ";")
+      string(REPLACE "${special}" "_" text "${text}")
+    endforeach()
+    string(REPLACE "\n" ";" lines "${text}")
     set(line_no 0)
     foreach(line IN LISTS lines)
       math(EXPR line_no "${line_no} + 1")

@@ -68,6 +68,22 @@ TEST(Layers, AnUpwardIncludeFailsNamingFileLineAndRule) {
         << r.err;
 }
 
+// CMake reads a file's lines as a list: an unbalanced "[" (as in a comment's "[0, n)") would join the lines up to
+// the next "]" into one element and hide the includes among them; a "\" or ";" would join or split lines. Such
+// lines before a wrong include change neither the verdict nor its line number.
+TEST(Layers, BracketsBackslashesAndSemicolonsHideNoInclude) {
+    std::string root = tree_with("kernels/threadpool.cpp",
+                                 "// splits [0, n) into chunks; one per worker\\\n"
+                                 "#define X(a) \\\n"
+                                 "    a;\n"
+                                 "#include \"kernels/kernels.h\"\n"
+                                 "#include \"runtime/model.h\"\n"
+                                 "int v[2] = {1, 2}; // ]\n");
+    RunResult r = check_layers(root);
+    EXPECT_NE(r.exit_code, 0);
+    EXPECT_NE(r.err.find("kernels/threadpool.cpp:5: error: includes \"runtime/model.h\""), std::string::npos) << r.err;
+}
+
 TEST(Layers, EveryLayerIsChecked) {
     // One wrong include per folder with a row, each a folder its row does not list.
     const std::vector<std::pair<std::string, std::string>> wrong = {
