@@ -1,9 +1,8 @@
 /* thinkproprio: C API of the ThinkProprio / FLOWER policy runtime.
  *
  * A model (weights, read-only, memory-mapped, shareable between threads) is separate from a context (per-run
- * buffers and a thread pool; use one context per thread). Every function returns a tp_status; on failure the
- * context's (or, for loading, the thread's) last-error text says what was wrong, naming the file, tensor, key or
- * argument.
+ * buffers and a thread pool; use one context per thread). Every function that can fail returns a tp_status; on
+ * failure the last-error text (tp_last_error) says what was wrong, naming the file, tensor, key or argument.
  *
  * Threads: a model and a scene may each be used by any number of threads at once; a context by one thread at
  * a time (calls on different contexts may run concurrently, also on one model). The thread's last error (context
@@ -147,7 +146,7 @@ tp_status tp_predict_batch(tp_context* context, const tp_observation* observatio
 tp_status tp_last_kept_tokens(const tp_context* context, int* indices, int capacity, int* n_kept);
 
 /* Result queries after a successful predict or predict_batch. observation: 0 .. n-1, the index in that call (0 for
- * tp_predict); another index, or no successful predict yet: TP_ERR_INVALID_ARGUMENT. */
+ * tp_predict); another index, or no results (no predict yet, or the last one failed): TP_ERR_INVALID_ARGUMENT. */
 typedef struct {
     int n_visual_tokens;         /* both views */
     int n_encoder_tokens;        /* the encoder's sequence length */
@@ -182,11 +181,12 @@ typedef struct {
     int64_t jacobian_evals; /* cvode-bdf only: Jacobian evaluations (included in nfe) */
     double wall_ms;         /* the sampler's wall time, velocity evaluations included */
 } tp_sampler_stats;
-/* TP_ERR_INVALID_ARGUMENT before the context's first successful predict. */
+/* TP_ERR_INVALID_ARGUMENT when there are no results (no predict yet, or the last one failed). */
 tp_status tp_last_sampler_stats(const tp_context* context, tp_sampler_stats* stats);
 
-/* The last error of the context, or (context NULL) of the calling thread's last call that takes no context
- * (tp_model_load, tp_context_new, the tp_scene_* and tp_check_chunk functions). */
+/* The last error of the context: why the last call on it that failed did (a predict or a result query); a
+ * successful predict clears it. Context NULL: the calling thread's last failure of any call; the only place for the
+ * errors of tp_model_load, tp_context_new, the tp_scene_* and tp_check_chunk functions. */
 const char* tp_last_error(const tp_context* context);
 
 /* ---- Safety shield (docs/shield.md) ----------------------------------------------------------------------------
