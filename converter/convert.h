@@ -7,11 +7,11 @@
 //      hyper_parameters; defaults for missing keys; unknown keys are warnings; informational keys are reported;
 //      then --stats FILE overrides the proprio statistics; mode = ThinkProprio iff selector.* tensors exist
 //      (a config that says otherwise is an error); the safety shield's motion model: --motion FILE, else CALVIN's
-//   4. classify every source key (mapped / alias / dropped / error), check every tensor's shape against the config
-//      (errors name the config key), require every required tensor
-//   4b. plan each tensor's layout and storage type (the first --tensor-type / preset pattern that matches, else
-//      --type for matrices and --embed-type for the word embedding; f32 otherwise; f16 when a block type's block
-//      does not divide the row; converter/tensor_types.h). A user pattern that matches nothing is an error.
+//   4. classify every source key (mapped / alias / dropped / error) and require every required tensor (4a), check
+//      every tensor's dtype and shape against the config (4b; errors name the config key), plan each tensor's
+//      layout and storage type (4c: the first --tensor-type / preset pattern that matches, else --type for matrices
+//      and --embed-type for the word embedding; f32 otherwise; f16 when a block type's block does not divide the
+//      row; converter/tensor_types.h). A user pattern that matches nothing is an error.
 //   5. measure every tensor's conversion error (first pass over the data; values must be finite; up to 4 threads),
 //      then write the GGUF file streaming tensor by tensor from the mapping (second pass), with the metadata, the
 //      tokenizer and the precomputed pre.* tables (with the exact f32 embedding rows when the embedding is stored

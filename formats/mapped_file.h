@@ -1,4 +1,5 @@
-// A read-only memory-mapped file. Weights are used in place from the mapping (no copies of f32 tensors).
+// A read-only memory-mapped file. The GGUF and checkpoint readers hand out pointers into it instead of copying
+// tensor data (the runtime then copies only the matrices it pre-packs, runtime/model.h).
 #pragma once
 #include <cstddef>
 #include <cstdint>

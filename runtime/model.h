@@ -1,5 +1,7 @@
-// The loaded model: a typed, read-only view over a memory-mapped GGUF file (weights are used in place), its
-// configuration and tokenizer. Shared by every context; all per-run buffers live in PolicyState (runtime/policy.h).
+// The loaded model: a typed, read-only view over a memory-mapped GGUF file, its configuration and tokenizer. Vectors
+// and tables are used in place from the mapping; the matrices used through linear() are copied once at load into
+// the kernels' panels (Tensor::packed; load's prepack below). Shared by every context; all per-run buffers live in
+// PolicyState (runtime/policy.h).
 #pragma once
 #include <list>
 #include <memory>

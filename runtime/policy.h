@@ -1,10 +1,11 @@
 // One control step, top to bottom: two camera images, an instruction and a robot state -> a 10 x 7 action chunk.
-// The loaded Model is read-only and shared; every buffer a step writes lives in PolicyState, created once per run
-// and reused. Allocation contract (pinned by tests/policy_alloc_test.cpp): once the state's buffers have grown to
-// a step's sizes (image size, kept-token count, prompt length), another such step with the default sampler makes
-// no heap allocation on any thread; the prompt is tokenized again only when the instruction changes. Outside the
-// contract: the SUNDIALS samplers (solver memory is created per chunk), --dump's intermediates, and the one
-// packing buffer per thread that kernels/ matmul grows to its largest need (kernels/kernels.h).
+// The loaded Model is read-only and shared; the buffers a step writes live in PolicyState, created once per run
+// and reused (all but one, below). Allocation contract (pinned by tests/policy_alloc_test.cpp): once the state's
+// buffers have grown to a step's sizes (image size, kept-token count, prompt length), another such step with the
+// default sampler makes no heap allocation on any thread; the prompt is tokenized again only when the instruction
+// changes. Outside the contract: the SUNDIALS samplers (solver memory is created per chunk) and --dump's
+// intermediates. The buffer not in PolicyState is matmul's per-thread scratch (kernels/kernels.h): once grown to
+// its largest need it allocates nothing either (the test counts every thread's allocations).
 #pragma once
 #include <cstdint>
 #include <functional>
