@@ -33,21 +33,28 @@ bool isa_supported(Isa isa);    // the CPU (and OS) can run this ISA's kernels; 
 Isa active_isa();               // what the dispatch uses now
 void set_active_isa(Isa isa);   // tests and bench; throws tp::Error when the CPU lacks it
 
-// A fixed-size pool. parallel_for splits [0, n) into contiguous chunks, one per worker, in a fixed way; kernels
-// make every output element's arithmetic independent of the split, so results are bitwise identical for any
-// thread count.
+// A fixed-size pool. parallel_for cuts [0, n) into chunks of `grain` consecutive indices ([i grain, (i + 1) grain)
+// clipped to n), a split that depends only on n and grain, never on the pool size; the caller and the workers
+// claim chunks dynamically, so a worker that is descheduled or slow to wake never holds up the caller: it waits
+// only for chunks already claimed. Which thread runs a chunk varies from call to call, so fn's arithmetic must
+// depend only on the chunk's indices (kernels make every output element independent of the split, so results are
+// bitwise identical for any thread count), and per-thread scratch is indexed by the slot fn gets, never by a chunk.
 class ThreadPool {
 public:
-    explicit ThreadPool(int n_threads);  // n_threads >= 1; the calling thread is worker 0
+    explicit ThreadPool(int n_threads);  // n_threads >= 1; the calling thread is slot 0
     ~ThreadPool();
     ThreadPool(const ThreadPool&) = delete;
     ThreadPool& operator=(const ThreadPool&) = delete;
     int size() const { return n_threads_; }
-    // fn(begin, end, worker_index). Blocks until all chunks are done. Exceptions in fn are re-thrown here (the
-    // lowest chunk's, after every chunk has finished). n <= 0 calls nothing; n < size() uses n workers. Called from
-    // inside one of this pool's own chunks it runs the chunks inline, in order; concurrent callers are serialised.
-    // fn is a non-owning reference (a lambda converts to it without allocating).
-    void parallel_for(int64_t n, FunctionRef<void(int64_t, int64_t, int)> fn);
+    // fn(begin, end, slot) once per chunk; slot in [0, size()) is the running thread's (0: the caller). Blocks until
+    // every chunk has run. Exceptions in fn are re-thrown here (the lowest failing chunk's, after every chunk has
+    // run). n <= 0 calls nothing; grain < 1 counts as 1 (and more than 2^30 chunks raise it). Called from inside one
+    // of this pool's own chunks it runs the chunks inline, in order, in the same slot; concurrent callers are
+    // serialised. fn is a non-owning reference (a lambda converts to it without allocating).
+    void parallel_for(int64_t n, int64_t grain, FunctionRef<void(int64_t, int64_t, int)> fn);
+    void parallel_for(int64_t n, FunctionRef<void(int64_t, int64_t, int)> fn) { parallel_for(n, 1, fn); }
+    // Tests only: while paused, workers that wake for a job wait before claiming, as a descheduled worker would.
+    void pause_workers_for_testing(bool paused);
 
 private:
     struct Impl;

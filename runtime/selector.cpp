@@ -158,7 +158,7 @@ void selector_votes(const float* Hv, int Nv, int D, const float* visual_norm, co
         }
     };
     if (pool)
-        pool->parallel_for(Nv, visual_rows);
+        pool->parallel_for(Nv, 8, visual_rows);  // 8 rows a chunk: one row is too little work per claim
     else
         visual_rows(0, Nv, 0);
     double hmax = 0;

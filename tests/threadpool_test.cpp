@@ -1,9 +1,12 @@
-// ThreadPool: fixed chunking, every index exactly once, exceptions re-thrown, nested and concurrent use, many quick
-// jobs in a row (lost wake-ups would hang here).
+// ThreadPool: chunks fixed by n and grain (never by the pool size), every index exactly once, slots, exceptions
+// re-thrown, nested and concurrent use, many quick jobs in a row (lost wake-ups would hang here), a stalled or slow
+// worker never holding up the caller, and per-chunk results identical for every pool size.
 #include <gtest/gtest.h>
 
 #include <algorithm>
 #include <atomic>
+#include <chrono>
+#include <cstring>
 #include <mutex>
 #include <set>
 #include <stdexcept>
@@ -23,10 +26,10 @@ struct Chunk {
     int worker;
 };
 
-std::vector<Chunk> record(ThreadPool& pool, int64_t n) {
+std::vector<Chunk> record(ThreadPool& pool, int64_t n, int64_t grain = 1) {
     std::mutex mu;
     std::vector<Chunk> chunks;
-    pool.parallel_for(n, [&](int64_t b, int64_t e, int w) {
+    pool.parallel_for(n, grain, [&](int64_t b, int64_t e, int w) {
         std::lock_guard<std::mutex> lk(mu);
         chunks.push_back({b, e, w});
     });
@@ -49,35 +52,29 @@ TEST(ThreadPool, ZeroWorkCallsNothing) {
     }
 }
 
-TEST(ThreadPool, CoversEveryIndexOnceWithFixedContiguousChunks) {
+TEST(ThreadPool, ChunksDependOnlyOnNAndGrain) {
     for (int t : {1, 2, 3, 4, 7}) {
         ThreadPool pool(t);
         EXPECT_EQ(pool.size(), t);
-        for (int64_t n : {1, 2, 3, 5, 6, 7, 8, 64, 1000, 1001}) {
-            const std::vector<Chunk> c = record(pool, n);
-            const int parts = int(std::min<int64_t>(n, t));
-            ASSERT_EQ(int(c.size()), parts) << "t=" << t << " n=" << n;
-            int64_t next = 0;
-            std::set<int> workers;
-            for (const Chunk& ch : c) {
-                EXPECT_EQ(ch.b, next);
-                EXPECT_LT(ch.b, ch.e);  // no empty chunks
-                EXPECT_GE(ch.worker, 0);
-                EXPECT_LT(ch.worker, t);
-                workers.insert(ch.worker);
-                next = ch.e;
+        for (int64_t n : {1, 2, 3, 5, 6, 7, 8, 64, 1000, 1001})
+            for (int64_t grain : {int64_t(0), int64_t(1), int64_t(3), int64_t(64), int64_t(5000)}) {
+                const std::vector<Chunk> c = record(pool, n, grain);
+                const int64_t g = std::max<int64_t>(grain, 1);
+                ASSERT_EQ(int64_t(c.size()), (n + g - 1) / g) << "t=" << t << " n=" << n << " grain=" << grain;
+                int64_t next = 0;
+                for (const Chunk& ch : c) {
+                    EXPECT_EQ(ch.b, next);
+                    EXPECT_EQ(ch.e, std::min(n, ch.b + g));
+                    EXPECT_GE(ch.worker, 0);
+                    EXPECT_LT(ch.worker, t);
+                    next = ch.e;
+                }
+                EXPECT_EQ(next, n);
             }
-            EXPECT_EQ(next, n);
-            EXPECT_EQ(int(workers.size()), parts);  // one chunk per worker
-            // Same split every time.
-            const std::vector<Chunk> again = record(pool, n);
-            ASSERT_EQ(again.size(), c.size());
-            for (size_t i = 0; i < c.size(); ++i) {
-                EXPECT_EQ(again[i].b, c[i].b);
-                EXPECT_EQ(again[i].e, c[i].e);
-                EXPECT_EQ(again[i].worker, c[i].worker);
-            }
-        }
+        // The default grain is 1: one chunk per index.
+        const std::vector<Chunk> c = record(pool, 10);
+        ASSERT_EQ(c.size(), 10u);
+        for (int64_t i = 0; i < 10; ++i) EXPECT_EQ(c[size_t(i)].e - c[size_t(i)].b, 1);
     }
 }
 
@@ -121,9 +118,9 @@ TEST(ThreadPool, ExceptionFromWorkerIsRethrown) {
         for (int thrower = 0; thrower < t; ++thrower) {
             std::atomic<int> ran{0};
             try {
-                pool.parallel_for(t, [&](int64_t, int64_t, int w) {
+                pool.parallel_for(t, [&](int64_t b, int64_t, int) {
                     ++ran;
-                    if (w == thrower) throw std::runtime_error("boom " + std::to_string(w));
+                    if (b == thrower) throw std::runtime_error("boom " + std::to_string(b));
                 });
                 ADD_FAILURE() << "no exception (t=" << t << ", thrower=" << thrower << ")";
             } catch (const std::runtime_error& e) {
@@ -139,24 +136,117 @@ TEST(ThreadPool, ExceptionFromWorkerIsRethrown) {
 }
 
 TEST(ThreadPool, SeveralExceptionsRethrowTheLowestChunks) {
-    ThreadPool pool(3);
-    try {
-        pool.parallel_for(3, [&](int64_t b, int64_t, int) { throw tp::Error("chunk " + std::to_string(b)); });
-        ADD_FAILURE() << "no exception";
-    } catch (const tp::Error& e) {
-        EXPECT_EQ(std::string(e.what()), "chunk 0");
+    for (int t : {1, 2, 3}) {
+        ThreadPool pool(t);
+        std::atomic<int> ran{0};
+        try {
+            pool.parallel_for(40, [&](int64_t b, int64_t, int) {
+                ++ran;
+                if (b % 3 == 2) throw tp::Error("chunk " + std::to_string(b));
+            });
+            ADD_FAILURE() << "no exception";
+        } catch (const tp::Error& e) {
+            EXPECT_EQ(std::string(e.what()), "chunk 2");
+        }
+        EXPECT_EQ(ran.load(), 40);  // every chunk ran, on the inline path too
     }
 }
 
-TEST(ThreadPool, NestedCallRunsInline) {
+TEST(ThreadPool, NestedCallRunsInlineInTheSameSlot) {
     ThreadPool pool(3);
     std::atomic<int64_t> total{0};
-    pool.parallel_for(3, [&](int64_t, int64_t, int) {
-        pool.parallel_for(30, [&](int64_t b, int64_t e, int) {
+    std::atomic<int> wrong_slot{0}, out_of_order{0};
+    pool.parallel_for(3, [&](int64_t, int64_t, int outer) {
+        const std::thread::id me = std::this_thread::get_id();
+        int64_t next = 0;
+        pool.parallel_for(30, 4, [&](int64_t b, int64_t e, int inner) {
+            if (inner != outer || std::this_thread::get_id() != me) ++wrong_slot;
+            if (b != next) ++out_of_order;
+            next = e;
             for (int64_t i = b; i < e; ++i) total += i;
         });
     });
     EXPECT_EQ(total.load(), 3 * 435);
+    EXPECT_EQ(wrong_slot.load(), 0);
+    EXPECT_EQ(out_of_order.load(), 0);
+}
+
+// A worker that has not started (here: held before it may claim, as a descheduled one would be) never holds up the
+// caller: with every worker held, the caller runs every chunk itself, job after job; released, they share again.
+TEST(ThreadPool, StalledWorkersDoNotBlockTheCaller) {
+    for (int t : {2, 3}) {
+        ThreadPool pool(t);
+        pool.pause_workers_for_testing(true);
+        std::atomic<int> off_caller{0};
+        int64_t sum = 0;
+        for (int it = 0; it < 2000; ++it) {
+            std::vector<int64_t> part(64, 0);
+            pool.parallel_for(64, [&](int64_t b, int64_t e, int slot) {
+                if (slot != 0) ++off_caller;
+                for (int64_t i = b; i < e; ++i) part[size_t(i)] = i + it;
+            });
+            for (int64_t v : part) sum += v;
+        }
+        EXPECT_EQ(off_caller.load(), 0);
+        EXPECT_EQ(sum, 2000 * (64 * 63 / 2) + 64 * (int64_t(2000) * 1999 / 2));
+        pool.pause_workers_for_testing(false);
+        // Workers take part again: a job whose chunks wait for each other needs them all in flight at once.
+        std::atomic<int> arrived{0};
+        pool.parallel_for(t, [&](int64_t, int64_t, int) {
+            ++arrived;
+            while (arrived.load() < t) std::this_thread::yield();
+        });
+        EXPECT_EQ(arrived.load(), t);
+    }
+}
+
+// A slow chunk on a worker does not make the caller idle: it claims the remaining chunks meanwhile. The caller's
+// first chunk waits until a worker is inside its (slow) first chunk, which waits until the caller has run 150
+// chunks: a caller that waited for the worker instead would stall both for the 10 s time-outs.
+TEST(ThreadPool, CallerTakesOverFromASlowWorker) {
+    ThreadPool pool(2);
+    std::atomic<bool> worker_in{false};
+    std::atomic<int> by_caller{0};
+    const auto t0 = std::chrono::steady_clock::now();
+    auto within = [&] { return std::chrono::steady_clock::now() - t0 < std::chrono::seconds(10); };
+    pool.parallel_for(200, [&](int64_t, int64_t, int slot) {
+        if (slot == 0) {
+            while (by_caller.load() == 0 && !worker_in.load() && within()) std::this_thread::yield();
+            ++by_caller;
+        } else if (!worker_in.exchange(true)) {
+            while (by_caller.load() < 150 && within()) std::this_thread::sleep_for(std::chrono::microseconds(100));
+        }
+    });
+    EXPECT_TRUE(worker_in.load());
+    EXPECT_GE(by_caller.load(), 150);
+    EXPECT_LT(std::chrono::steady_clock::now() - t0, std::chrono::seconds(5));
+}
+
+// Per-chunk results (here a float sum whose value depends on the order of its terms) are identical whatever the
+// pool size, because the chunks and their arithmetic depend only on n and the grain.
+TEST(ThreadPool, ChunkResultsAreIdenticalForEveryPoolSize) {
+    const int64_t n = 10000, grain = 37;
+    std::vector<float> data(static_cast<size_t>(n));
+    for (int64_t i = 0; i < n; ++i) data[size_t(i)] = 1.0f / float(1 + (i * 7919) % 1013);
+    std::vector<uint32_t> reference;
+    for (int t : {1, 2, 3, 4}) {
+        ThreadPool pool(t);
+        for (int rep = 0; rep < 20; ++rep) {
+            std::vector<float> sums(size_t((n + grain - 1) / grain), 0.0f);
+            pool.parallel_for(n, grain, [&](int64_t b, int64_t e, int) {
+                float s = 0;
+                for (int64_t i = b; i < e; ++i) s += data[size_t(i)];
+                sums[size_t(b / grain)] = s;
+            });
+            float total = 0;  // combined in chunk order
+            for (float s : sums) total += s;
+            std::vector<uint32_t> bits(sums.size() + 1);
+            std::memcpy(bits.data(), sums.data(), sizeof(float) * sums.size());
+            std::memcpy(&bits.back(), &total, sizeof(float));
+            if (reference.empty()) reference = bits;
+            ASSERT_EQ(bits, reference) << t << " threads, repeat " << rep;
+        }
+    }
 }
 
 TEST(ThreadPool, ManyQuickJobs) {
