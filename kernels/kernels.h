@@ -131,10 +131,10 @@ std::unique_ptr<PackedWeights> pack_weights(const WeightRef& w, ThreadPool* pool
 // tp::Error. y must not overlap x, W or bias; y's padding (columns N..ldy-1) is never written. pool may be null
 // (single thread). For a given active ISA, results are bitwise identical for every pool size, and with or without
 // pre-packed panels.
-// Scratch: each thread that runs a part of a matmul (the caller and the pool's workers) keeps one buffer
-// (thread_local in kernels/matmul.cpp) for the prepared activations and, for weights not pre-packed, the panels
-// packed per call; it grows to the largest size that thread has needed and is then reused, so repeated calls of
-// the same shapes do not allocate.
+// Scratch: each thread that runs a part of a matmul (the caller and the pool's workers) keeps thread_local buffers
+// (kernels/matmul.cpp) for the prepared activations (small M: the caller's, shared with the workers for the call)
+// and, for weights not pre-packed, the panels packed per call; each grows to the largest size that thread has
+// needed and is then reused, so repeated calls of the same shapes do not allocate.
 void matmul(const float* x, int64_t M, int64_t ldx, const WeightRef& W, const float* bias, float* y, int64_t ldy,
             ThreadPool* pool);
 // Plain scalar reference of the same contract. F32 / F16: f32 maths in naive k order (the ISA kernels agree within

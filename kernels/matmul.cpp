@@ -32,6 +32,9 @@ using kern::MatmulProblem;
 
 // Up to this many row blocks, the small-M loop order (all rows per panel, weights streamed once).
 constexpr int64_t kSmallMRowBlocks = 4;
+// Small M: weight bytes per chunk of tiles the threads claim (enough work to amortise a claim, small enough that
+// a descheduled worker holds up little and the last chunks balance).
+constexpr size_t kSmallMChunkBytes = 128 << 10;
 // Below this many multiply-adds per thread, extra threads cost more than they save.
 constexpr double kMinMacsPerThread = 1 << 19;
 
@@ -66,6 +69,7 @@ struct Scratch {
     }
 };
 thread_local Scratch t_scratch;
+thread_local Scratch t_act;  // small M: the caller's prepared activations, read by every thread of the call
 
 struct Range {
     int64_t b, e;
@@ -179,35 +183,54 @@ size_t a_block_bytes(const FormatKernels& k) {
     return align64(size_t(k.mr) * size_t(ceil_div(k.kc, 32)) * size_t(k.a_bytes_per_32));
 }
 
-// Small M: every row block's activations prepared once for all of K; then per tile of nr columns (its panels
-// packed once per call unless pre-packed), K blocks in order, all row blocks. Weight bytes are read once.
-size_t small_m_scratch(const Panels& P, int64_t M) {
-    const FormatKernels& k = P.k;
-    const int64_t rbs = ceil_div(M, k.mr), kbs = ceil_div(P.p.K, k.kc);
-    size_t s = size_t(rbs * kbs) * a_block_bytes(k) + f32_tmp_bytes(k);
-    if (!P.packed) s += align64(kern::panel_bytes(P.fmt, P.p.K)) * size_t(k.nr / kPanel);
-    return s + 64;
+// Small M: every row block's activations prepared once per call for all of K (by the caller, before the tiles are
+// shared out); then per tile of nr columns (its panels packed once per call unless pre-packed), K blocks in order,
+// all row blocks. Weight bytes are read once.
+struct SmallM {
+    int64_t rbs, kbs;           // row blocks, K blocks
+    int64_t row0[kSmallMRowBlocks + 1];  // near-equal row blocks (M = 10 with mr = 6 runs as 5 + 5)
+    const uint8_t* a;           // prepared block (r, kb) at a + (r * kbs + kb) * a_block_bytes
+};
+
+size_t small_m_act_bytes(const Panels& P, int64_t M) {
+    return size_t(ceil_div(M, P.k.mr) * ceil_div(P.p.K, P.k.kc)) * a_block_bytes(P.k);
+}
+// Per-thread scratch of a tile range: packing buffers, only for weights not pre-packed.
+size_t small_m_scratch(const Panels& P) {
+    if (P.packed) return 0;
+    return f32_tmp_bytes(P.k) + align64(kern::panel_bytes(P.fmt, P.p.K)) * size_t(P.k.nr / kPanel) + 64;
 }
 
-void small_m(const Panels& P, int64_t n0, int64_t n1, uint8_t* scratch) {
+SmallM small_m_prepare(const Panels& P, uint8_t* abuf) {
     const FormatKernels& k = P.k;
     const MatmulProblem& p = P.p;
-    const int64_t rbs = ceil_div(p.M, k.mr), kbs = ceil_div(p.K, k.kc);
+    SmallM s;
+    s.rbs = ceil_div(p.M, k.mr);
+    s.kbs = ceil_div(p.K, k.kc);
+    for (int64_t r = 0; r <= s.rbs; ++r) s.row0[r] = p.M * r / s.rbs;
     const size_t ab = a_block_bytes(k);
-    uint8_t* abuf = scratch;
-    float* tmp = reinterpret_cast<float*>(abuf + size_t(rbs * kbs) * ab);
-    float* zeros = tmp + size_t(kPanel) * k.kc;
-    uint8_t* bbuf = reinterpret_cast<uint8_t*>(zeros) + align64(size_t(k.kc) * sizeof(float));
-    std::memset(zeros, 0, sizeof(float) * size_t(k.kc));
-    // Near-equal row blocks (M = 10 with mr = 6 runs as 5 + 5).
-    int64_t row0[kSmallMRowBlocks + 1];
-    for (int64_t r = 0; r <= rbs; ++r) row0[r] = p.M * r / rbs;
-    for (int64_t r = 0; r < rbs; ++r)
-        for (int64_t kb = 0; kb < kbs; ++kb) {
+    for (int64_t r = 0; r < s.rbs; ++r)
+        for (int64_t kb = 0; kb < s.kbs; ++kb) {
             const int64_t k0 = kb * k.kc;
-            k.prep_a(int(row0[r + 1] - row0[r]), p.x + row0[r] * p.ldx + k0, p.ldx,
-                     int(std::min<int64_t>(k.kc, p.K - k0)), abuf + size_t(r * kbs + kb) * ab);
+            k.prep_a(int(s.row0[r + 1] - s.row0[r]), p.x + s.row0[r] * p.ldx + k0, p.ldx,
+                     int(std::min<int64_t>(k.kc, p.K - k0)), abuf + size_t(r * s.kbs + kb) * ab);
         }
+    s.a = abuf;
+    return s;
+}
+
+void small_m(const Panels& P, const SmallM& s, int64_t n0, int64_t n1, uint8_t* scratch) {
+    const FormatKernels& k = P.k;
+    const MatmulProblem& p = P.p;
+    const size_t ab = a_block_bytes(k);
+    float *tmp = nullptr, *zeros = nullptr;
+    uint8_t* bbuf = nullptr;
+    if (!P.packed) {
+        tmp = reinterpret_cast<float*>(scratch);
+        zeros = tmp + size_t(kPanel) * k.kc;
+        bbuf = reinterpret_cast<uint8_t*>(zeros) + align64(size_t(k.kc) * sizeof(float));
+        std::memset(zeros, 0, sizeof(float) * size_t(k.kc));
+    }
     const size_t full = kern::panel_bytes(P.fmt, p.K);
     const size_t stride = P.packed ? P.packed->panel_bytes() : full;
     for (int64_t jb = n0; jb < n1; jb += k.nr) {
@@ -219,13 +242,13 @@ void small_m(const Panels& P, int64_t n0, int64_t n1, uint8_t* scratch) {
             pack_block(P, jb, ceil_div(nv, kPanel), 0, p.K, p.K, bbuf, tmp, zeros, k.kc);
             b = bbuf;
         }
-        for (int64_t kb = 0; kb < kbs; ++kb) {
+        for (int64_t kb = 0; kb < s.kbs; ++kb) {
             const int64_t k0 = kb * k.kc;
             const int kc = int(std::min<int64_t>(k.kc, p.K - k0));
             const bool last = k0 + kc == p.K;
-            for (int64_t r = 0; r < rbs; ++r)
-                k.ukernel(int(row0[r + 1] - row0[r]), kc, abuf + size_t(r * kbs + kb) * ab,
-                          b + kern::panel_offset(P.fmt, k0), stride, p.y + row0[r] * p.ldy + jb, p.ldy, nv, kb > 0,
+            for (int64_t r = 0; r < s.rbs; ++r)
+                k.ukernel(int(s.row0[r + 1] - s.row0[r]), kc, s.a + size_t(r * s.kbs + kb) * ab,
+                          b + kern::panel_offset(P.fmt, k0), stride, p.y + s.row0[r] * p.ldy + jb, p.ldy, nv, kb > 0,
                           last && p.bias ? p.bias + jb : nullptr);
         }
     }
@@ -367,18 +390,21 @@ void matmul(const float* x, int64_t M, int64_t ldx, const WeightRef& W, const fl
     const int64_t panels = ceil_div(N, kPanel), mblocks = ceil_div(M, k.mr);
 
     if (mblocks <= kSmallMRowBlocks) {
-        // Small M: tasks take contiguous ranges of nr-column tiles.
+        // Small M: the caller prepares the activations, then chunks of nr-column tiles of about kSmallMChunkBytes
+        // of weights each (a grain fixed by the shape, not the thread count) are claimed by whichever thread is
+        // free, so a late or descheduled worker costs at most its claimed chunk.
+        const SmallM s = small_m_prepare(P, t_act.get(small_m_act_bytes(P, M)));
         const int64_t units = ceil_div(N, k.nr);
-        const int tasks = int(std::min<int64_t>(T, units));
-        const size_t need = small_m_scratch(P, M);
-        run_tasks(pool, tasks, [&](int64_t tb, int64_t te, int) {
-            uint8_t* scratch = t_scratch.get(need);
-            for (int64_t t = tb; t < te; ++t) {
-                const Range r = split(units, tasks, int(t));
-                const int64_t n0 = r.b * k.nr, n1 = std::min(N, r.e * k.nr);
-                if (n0 < n1) small_m(P, n0, n1, scratch);
-            }
-        });
+        const size_t tile_bytes = kern::panel_bytes(int(fmt), K) * size_t(k.nr / kPanel);
+        const int64_t grain = std::max<int64_t>(1, int64_t(kSmallMChunkBytes / tile_bytes));
+        const size_t need = small_m_scratch(P);
+        auto tiles = [&](int64_t tb, int64_t te, int) {
+            small_m(P, s, tb * k.nr, std::min(N, te * k.nr), need ? t_scratch.get(need) : nullptr);
+        };
+        if (T <= 1 || units <= grain)
+            tiles(0, units, 0);
+        else
+            pool->parallel_for(units, grain, tiles);
         return;
     }
 
