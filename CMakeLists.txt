@@ -29,6 +29,22 @@ find_package(GTest REQUIRED)
 find_package(Boost 1.74 REQUIRED)
 find_package(msgpack REQUIRED CONFIG)
 
+# Instrumented builds in their own folders (never the default): TP_SANITIZE (make test-sanitize: the whole suite
+# under ASan + UBSan + LeakSanitizer, GCC) and TP_FUZZ (make fuzz: libFuzzer, clang). Both put the sanitizers on
+# every library, tool and test, and keep frame pointers for readable reports.
+option(TP_SANITIZE "build everything with -fsanitize=address,undefined" OFF)
+option(TP_FUZZ "build the libFuzzer targets in fuzz/ (clang only)" OFF)
+if(TP_SANITIZE OR TP_FUZZ)
+  add_compile_options(-fsanitize=address,undefined -fno-sanitize-recover=undefined -fno-omit-frame-pointer -g)
+  add_link_options(-fsanitize=address,undefined)
+endif()
+if(TP_FUZZ)
+  if(NOT CMAKE_CXX_COMPILER_ID STREQUAL "Clang")
+    message(FATAL_ERROR "TP_FUZZ needs clang (libFuzzer): -DCMAKE_CXX_COMPILER=clang++ (make fuzz does that)")
+  endif()
+  add_compile_options(-fsanitize=fuzzer-no-link)
+endif()
+
 # Portable baseline: plain x86-64 (SSE2). ISA kernels are separate files compiled with their own flags and
 # chosen at start-up from the CPU's features (kernels/cpu_features.cpp), so one binary runs on any x86-64.
 add_compile_options(-Wall -Wextra -Wno-unused-parameter)
@@ -134,6 +150,10 @@ set_target_properties(tp_example_predict PROPERTIES C_STANDARD 99 C_EXTENSIONS O
 add_executable(tp_example_two_threads examples/two_threads.cpp)
 target_link_libraries(tp_example_two_threads PRIVATE thinkproprio_shared Threads::Threads)
 
+# The C API soak (make soak, scripts/soak.sh): a C program on the public header only, not a ctest test.
+add_executable(tp_soak tests/soak/soak.c)
+target_link_libraries(tp_soak PRIVATE thinkproprio_shared m)
+
 # Tests: one GoogleTest executable per tests/*_test.cpp, each test case registered with CTest.
 enable_testing()
 include(GoogleTest)
@@ -157,17 +177,25 @@ endforeach()
 # The Python module (python/thinkproprio) over the shared library, against the C example and the CLI. Debian's
 # /usr/bin/python3 with python3-numpy (scripts/install-deps.sh); the test binaries above build what it runs.
 find_program(TP_PYTHON3 python3 PATHS /usr/bin NO_DEFAULT_PATH)
+# Under TP_SANITIZE the instrumented library is loaded into an uninstrumented python3: the ASan runtime must come
+# first (LD_PRELOAD), and CPython's own allocations at exit are not ours to leak-check.
+set(TP_PYTHON_SANITIZE_ENV "")
+if(TP_SANITIZE)
+  execute_process(COMMAND ${CMAKE_CXX_COMPILER} -print-file-name=libasan.so OUTPUT_VARIABLE TP_LIBASAN
+                  OUTPUT_STRIP_TRAILING_WHITESPACE)
+  set(TP_PYTHON_SANITIZE_ENV "LD_PRELOAD=${TP_LIBASAN};ASAN_OPTIONS=detect_leaks=0;")
+endif()
 # scripts/bench_compare.py's decisions (skips, export checks, targets, tables) without running an engine.
 add_test(NAME bench_compare_logic COMMAND ${TP_PYTHON3} ${CMAKE_SOURCE_DIR}/tests/python/test_bench_compare.py)
 set_tests_properties(bench_compare_logic PROPERTIES TIMEOUT 60)
 add_test(NAME python_module COMMAND ${TP_PYTHON3} ${CMAKE_SOURCE_DIR}/tests/python/test_thinkproprio.py)
 set_tests_properties(python_module PROPERTIES TIMEOUT 900 ENVIRONMENT
-  "THINKPROPRIO_LIBRARY=$<TARGET_FILE:thinkproprio_shared>;TP_CLI=$<TARGET_FILE:thinkproprio>;TP_EXAMPLE_PREDICT=$<TARGET_FILE:tp_example_predict>;TP_SOURCE_DIR=${CMAKE_SOURCE_DIR};TP_TMP=${CMAKE_BINARY_DIR}/test-tmp")
+  "${TP_PYTHON_SANITIZE_ENV}THINKPROPRIO_LIBRARY=$<TARGET_FILE:thinkproprio_shared>;TP_CLI=$<TARGET_FILE:thinkproprio>;TP_EXAMPLE_PREDICT=$<TARGET_FILE:tp_example_predict>;TP_SOURCE_DIR=${CMAKE_SOURCE_DIR};TP_TMP=${CMAKE_BINARY_DIR}/test-tmp")
 
 # The safety shield's Python side (python/thinkproprio/shield.py) against check-path --json (tests/python/test_shield.py).
 add_test(NAME python_shield COMMAND ${TP_PYTHON3} ${CMAKE_SOURCE_DIR}/tests/python/test_shield.py)
 set_tests_properties(python_shield PROPERTIES TIMEOUT 300 ENVIRONMENT
-  "THINKPROPRIO_LIBRARY=$<TARGET_FILE:thinkproprio_shared>;TP_CLI=$<TARGET_FILE:thinkproprio>;TP_SOURCE_DIR=${CMAKE_SOURCE_DIR};TP_TMP=${CMAKE_BINARY_DIR}/test-tmp")
+  "${TP_PYTHON_SANITIZE_ENV}THINKPROPRIO_LIBRARY=$<TARGET_FILE:thinkproprio_shared>;TP_CLI=$<TARGET_FILE:thinkproprio>;TP_SOURCE_DIR=${CMAKE_SOURCE_DIR};TP_TMP=${CMAKE_BINARY_DIR}/test-tmp")
 
 # `thinkproprio serve` over loopback with an openpi-protocol client (tests/serve/): the protocol and its errors, and
 # the behaviour under load. Debian's python3-websockets and python3-msgpack (scripts/install-deps.sh).
@@ -179,3 +207,26 @@ foreach(serve_test serve_protocol:test_serve serve_load:test_serve_load)
   set_tests_properties(${name} PROPERTIES TIMEOUT 600 ENVIRONMENT
     "TP_CLI=$<TARGET_FILE:thinkproprio>;TP_SOURCE_DIR=${CMAKE_SOURCE_DIR};TP_TMP=${CMAKE_BINARY_DIR}/test-tmp")
 endforeach()
+
+# libFuzzer targets (make fuzz; fuzz/README.md): configured only with -DTP_FUZZ=ON and clang, never part of the
+# default build or make test. Each links only the layers its parser needs.
+if(TP_FUZZ)
+  set(TP_FUZZ_LIBS_gguf tp_runtime)
+  set(TP_FUZZ_LIBS_safetensors tp_formats)
+  set(TP_FUZZ_LIBS_pytorch tp_formats)
+  set(TP_FUZZ_LIBS_tokenizer_json tp_converter)
+  set(TP_FUZZ_LIBS_bpe tp_converter)
+  set(TP_FUZZ_LIBS_npy tp_formats)
+  set(TP_FUZZ_LIBS_args tp_analysis CLI11::CLI11)  # observation_args.cpp also loads images
+  set(TP_FUZZ_LIBS_scene tp_shield)
+  set(TP_FUZZ_EXTRA_args tools/observation_args.cpp)
+  file(GLOB TP_FUZZ_SOURCES CONFIGURE_DEPENDS fuzz/fuzz_*.cpp)
+  foreach(src ${TP_FUZZ_SOURCES})
+    get_filename_component(name ${src} NAME_WE)
+    string(REGEX REPLACE "^fuzz_" "" short ${name})
+    add_executable(${name} ${src} ${TP_FUZZ_EXTRA_${short}})
+    target_link_libraries(${name} PRIVATE ${TP_FUZZ_LIBS_${short}})
+    target_link_options(${name} PRIVATE -fsanitize=fuzzer)
+    target_compile_definitions(${name} PRIVATE TP_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
+  endforeach()
+endif()

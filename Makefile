@@ -4,7 +4,7 @@ JOBS  ?= $(shell nproc)
 CMAKE_FLAGS ?= -DCMAKE_BUILD_TYPE=Release
 PREFIX ?= /usr/local
 
-.PHONY: all deps build test demo install clean full-size bench-compare
+.PHONY: all deps build test demo install clean full-size fuzz test-sanitize soak bench-compare
 
 all: build
 
@@ -35,6 +35,20 @@ full-size: build
 # BENCH_ARGS passes options, e.g. BENCH_ARGS="--threads 1 --steps 9".
 bench-compare: build
 	python3 scripts/bench_compare.py --build $(BUILD) $(BENCH_ARGS)
+
+# libFuzzer targets (clang, ASan + UBSan) in build-fuzz/, FUZZ_SECONDS each (fuzz/README.md); not part of make test.
+FUZZ_SECONDS ?= 60
+fuzz: deps
+	@FUZZ_SECONDS=$(FUZZ_SECONDS) JOBS=$(JOBS) bash fuzz/run.sh
+
+# The whole suite under ASan + UBSan + LeakSanitizer in build-sanitize/ (README, "Reliability"); not in make test.
+test-sanitize: deps
+	@JOBS=$(JOBS) bash scripts/test_sanitize.sh
+
+# SOAK_N predicts (default 10000) through the C API on the tiny model, RSS at start and end (tests/soak/soak.c).
+SOAK_N ?= 10000
+soak: build
+	@bash scripts/soak.sh $(BUILD) $(SOAK_N)
 
 clean:
 	rm -rf $(BUILD)

@@ -10,7 +10,7 @@
 # analysis/ (episodes, overlays) sits above the runtime beside the converter, used by the tools; shield/ (the safety
 # shield) sits on formats, beside the kernels, below the runtime (whose C API wraps it); server/ (`thinkproprio serve`)
 # uses only the C API (include/), linked through the runtime that implements it.
-set(TP_LAYER_FOLDERS base formats kernels shield runtime converter analysis server tools tests examples include)
+set(TP_LAYER_FOLDERS base formats kernels shield runtime converter analysis server tools tests examples include fuzz)
 
 set(TP_LAYER_USES_base      "")
 set(TP_LAYER_USES_formats   base)
@@ -24,3 +24,4 @@ set(TP_LAYER_USES_tools     ALL)
 set(TP_LAYER_USES_tests     ALL)
 set(TP_LAYER_USES_examples  include)
 set(TP_LAYER_USES_include   "")
+set(TP_LAYER_USES_fuzz      ALL)

@@ -753,6 +753,7 @@ ConvertReport convert_checkpoint(const ConvertOptions& opt, std::FILE* log_file)
     const TokenizerData tok = import_florence_tokenizer(tok_path, cfg.vocab_rows);
     const int64_t flow_id = flow_token_id(tok, tok_path);
     GGUFWriter w;
+    w.set_tensor_checksums(true);  // thinkproprio.tensor_crc32c: inspect --verify, run --verify
     write_metadata(w, opt, *src.ck, cfg, motion, tok, flow_id, plans, rep.dropped);
     rep.n_params = add_source_tensors(w, plans, file, *src.ck);
     rep.n_precomputed = add_precomputed(w, cfg, plans, file, *src.ck);

@@ -8,11 +8,13 @@
 #include "formats/gguf.h"
 
 #include <cmath>
+#include <cstdio>
 #include <cstring>
 #include <limits>
 
 #include "base/error.h"
 #include "formats/atomic_file.h"
+#include "formats/crc32c.h"
 
 static_assert(__BYTE_ORDER__ == __ORDER_LITTLE_ENDIAN__, "the GGUF reader / writer assume a little-endian host");
 
@@ -519,11 +521,43 @@ const GGUFTensorInfo& GGUFReader::tensor(const std::string& name) const {
     return *t;
 }
 
+std::vector<TensorChecksumMismatch> GGUFReader::verify_tensor_checksums() const {
+    const GGUFValue* v = find(kTensorChecksumKey);
+    if (!v)
+        fail(path(), ": no per-tensor checksums (key '", kTensorChecksumKey, "'): the file was not written by "
+             "thinkproprio convert, or by a version before checksums; convert it again to verify it");
+    if (v->type != GGUFType::ARRAY || v->array_type != GGUFType::UINT32 || v->array.size() != tensors_.size())
+        fail_as(ErrorKind::Corrupt, path(), ": key '", kTensorChecksumKey, "': expected an array of ", tensors_.size(),
+                " uint32 (one per tensor), got ",
+                v->type == GGUFType::ARRAY ? std::to_string(v->array.size()) + " " + gguf_type_name(v->array_type)
+                                           : std::string(gguf_type_name(v->type)));
+    std::vector<TensorChecksumMismatch> bad;
+    for (size_t k = 0; k < tensors_.size(); ++k) {
+        const GGUFTensorInfo& t = tensors_[k];
+        const uint32_t stored = static_cast<uint32_t>(v->array[k].u);
+        const uint32_t actual = crc32c(t.data, t.nbytes);
+        if (actual != stored) bad.push_back({t.name, t.type, t.nbytes, stored, actual});
+    }
+    return bad;
+}
+
+void GGUFReader::check_tensor_checksums() const {
+    const std::vector<TensorChecksumMismatch> bad = verify_tensor_checksums();
+    if (bad.empty()) return;
+    char crcs[64];
+    std::snprintf(crcs, sizeof crcs, "CRC-32C 0x%08x, the file stores 0x%08x", bad[0].actual, bad[0].stored);
+    fail_as(ErrorKind::Corrupt, path(), ": tensor '", bad[0].tensor, "' (", ggml_type_name(bad[0].type), ", ",
+            bad[0].nbytes, " bytes): ", crcs, ": its bytes changed after conversion",
+            bad.size() > 1 ? " (and " + std::to_string(bad.size() - 1) + " more tensors)" : std::string());
+}
+
 // ---- writer ----
 
 GGUFWriter::GGUFWriter() { kv_.emplace_back(kAlignmentKey, GGUFValue::u32(32)); }
 
 void GGUFWriter::set(const std::string& key, GGUFValue v) {
+    if (key == kTensorChecksumKey)
+        fail("GGUF writer: key '", key, "' is computed by write() (set_tensor_checksums), not set");
     validate_value(key, v);
     if (key == kAlignmentKey) {
         if (v.type != GGUFType::UINT32)
@@ -593,11 +627,23 @@ void GGUFWriter::write(const std::string& path, const std::function<void(size_t,
     put<uint32_t>(head, kMagic);
     put<uint32_t>(head, kVersion);
     put<uint64_t>(head, tensors_.size());
-    put<uint64_t>(head, kv_.size());
+    put<uint64_t>(head, kv_.size() + (checksums_ ? 1 : 0));
     for (const auto& kv : kv_) {
         put_string(head, kv.first);
         put<uint32_t>(head, static_cast<uint32_t>(kv.second.type));
         put_value(head, kv.second);
+    }
+    // The checksums are known only once each tensor is produced: zeros now, patched in place after the data.
+    size_t checksums_at = 0;
+    std::vector<uint8_t> checksums;
+    if (checksums_) {
+        put_string(head, kTensorChecksumKey);
+        put<uint32_t>(head, static_cast<uint32_t>(GGUFType::ARRAY));
+        put<uint32_t>(head, static_cast<uint32_t>(GGUFType::UINT32));
+        put<uint64_t>(head, tensors_.size());
+        checksums_at = head.size();
+        head.resize(head.size() + 4 * tensors_.size(), 0);
+        checksums.reserve(4 * tensors_.size());
     }
     std::vector<uint64_t> offsets;
     offsets.reserve(tensors_.size());
@@ -636,8 +682,10 @@ void GGUFWriter::write(const std::string& path, const std::function<void(size_t,
         }
         f.write(buf.get(), t.info.nbytes);
         f.write_zeros(static_cast<size_t>(align_up(t.info.nbytes, align) - t.info.nbytes));
+        if (checksums_) put<uint32_t>(checksums, crc32c(buf.get(), t.info.nbytes));
         if (progress) progress(k + 1, tensors_.size());
     }
+    if (checksums_ && !checksums.empty()) f.write_at(checksums_at, checksums.data(), checksums.size());
     f.commit();
 }
 

@@ -15,6 +15,20 @@
 
 namespace tp {
 
+// Per-tensor CRC-32C checksums (formats/crc32c.h), a thinkproprio convention other GGUF readers ignore: an array of
+// uint32 under this key, one per tensor in the file's tensor-info order, each the CRC-32C of that tensor's nbytes
+// of data (not the alignment padding). Written by GGUFWriter::set_tensor_checksums (the converter always asks for
+// them); checked by GGUFReader::verify_tensor_checksums (`inspect --verify`, opt-in at load). docs/gguf-layout.md.
+constexpr const char* kTensorChecksumKey = "thinkproprio.tensor_crc32c";
+
+// A tensor whose bytes no longer have the CRC-32C the file stores for them.
+struct TensorChecksumMismatch {
+    std::string tensor;
+    GGMLType type;
+    size_t nbytes;
+    uint32_t stored, actual;
+};
+
 enum class GGUFType : uint32_t {
     UINT8 = 0, INT8 = 1, UINT16 = 2, INT16 = 3, UINT32 = 4, INT32 = 5, FLOAT32 = 6, BOOL = 7,
     STRING = 8, ARRAY = 9, UINT64 = 10, INT64 = 11, FLOAT64 = 12,
@@ -86,6 +100,15 @@ public:
     const GGUFTensorInfo* find_tensor(const std::string& name) const;  // nullptr if absent
     const GGUFTensorInfo& tensor(const std::string& name) const;       // throws naming file and tensor
 
+    // kTensorChecksumKey is present (whether or not its values are right).
+    bool has_tensor_checksums() const { return find(kTensorChecksumKey) != nullptr; }
+    // Recomputes every tensor's CRC-32C and returns the tensors whose value differs from the stored one, in file
+    // order (empty: every tensor is intact). Throws tp::Error naming the file and the key when there are no
+    // checksums, and (ErrorKind::Corrupt) when the key is not an array of uint32 with one value per tensor.
+    std::vector<TensorChecksumMismatch> verify_tensor_checksums() const;
+    // The same, as one error (ErrorKind::Corrupt) naming the file and the first changed tensor, and how many more.
+    void check_tensor_checksums() const;
+
 private:
     MappedFile file_;
     uint32_t version_ = 0;
@@ -111,6 +134,9 @@ public:
     // Copies the tensor's bytes (nbytes, from type and dims) out of `data` now: data may change or be freed after
     // the call. For large tensors prefer add_tensor, which produces the bytes only while writing.
     void add_tensor_copy(const std::string& name, GGMLType type, std::vector<int64_t> dims, const void* data);
+    // With on, write() stores kTensorChecksumKey (the CRC-32C of every tensor's bytes as produced) after the other
+    // metadata; set() refuses that key, so a copied stale value can never be written.
+    void set_tensor_checksums(bool on) { checksums_ = on; }
     // progress(i, n) is called after each tensor is written (for a progress bar).
     void write(const std::string& path, const std::function<void(size_t, size_t)>& progress = {}) const;
 
@@ -124,6 +150,7 @@ private:
     std::vector<std::pair<std::string, GGUFValue>> kv_;
     std::vector<Pending> tensors_;
     uint32_t alignment_ = 32;
+    bool checksums_ = false;
     std::unordered_map<std::string, size_t> tensor_index_;  // name -> position in tensors_
 };
 

@@ -69,7 +69,10 @@ typedef struct tp_model tp_model;
 typedef struct tp_context tp_context;
 
 typedef struct {
-    int validate_only; /* reserved, 0 */
+    int validate_only;    /* reserved, 0 */
+    int verify_checksums; /* nonzero: check every tensor's CRC-32C (stored by thinkproprio convert) before use; a
+                             changed byte gives TP_ERR_CORRUPT naming the tensor, a file without checksums
+                             TP_ERR_MODEL. Reads the whole file once. Default 0. */
 } tp_model_params;
 tp_model_params tp_model_default_params(void);
 

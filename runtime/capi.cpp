@@ -232,15 +232,17 @@ void tp_set_log_callback(tp_log_callback cb, void* user) {
     g_log_user = user;
 }
 
-tp_model_params tp_model_default_params(void) { return tp_model_params{0}; }
+tp_model_params tp_model_default_params(void) { return tp_model_params{0, 0}; }
 
-tp_status tp_model_load(const char* path, tp_model_params, tp_model** out) {
+tp_status tp_model_load(const char* path, tp_model_params params, tp_model** out) {
     if (!out) return set_error(nullptr, TP_ERR_INVALID_ARGUMENT, "tp_model_load: out_model is NULL");
     *out = nullptr;
     if (!path) return set_error(nullptr, TP_ERR_INVALID_ARGUMENT, "tp_model_load: path is NULL");
     try {
         auto m = std::make_unique<tp_model>();
-        m->model = tp::Model::load(path);
+        tp::ModelLoadOptions opt;
+        opt.verify_checksums = params.verify_checksums != 0;
+        m->model = tp::Model::load(path, opt);
         *out = m.release();
         return TP_OK;
     } catch (const tp::Error& e) {

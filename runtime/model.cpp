@@ -124,10 +124,11 @@ const std::string& Model::path() const {
     return gguf_ ? gguf_->path() : none;
 }
 
-std::unique_ptr<Model> Model::load(const std::string& path, bool prepack) {
+std::unique_ptr<Model> Model::load(const std::string& path, const ModelLoadOptions& opt) {
     auto m = std::unique_ptr<Model>(new Model());
     m->gguf_ = std::make_unique<GGUFReader>(path);
     const GGUFReader& r = *m->gguf_;
+    if (opt.verify_checksums) r.check_tensor_checksums();  // before prepacking releases the file's pages
     const GGUFValue* arch = r.find("general.architecture");
     if (!arch || arch->type != GGUFType::STRING || arch->s != "thinkproprio")
         fail_as(ErrorKind::WrongFormat, path, ": general.architecture is not 'thinkproprio' (not a model converted by thinkproprio convert)");
@@ -159,7 +160,7 @@ std::unique_ptr<Model> Model::load(const std::string& path, bool prepack) {
         }
     }
     std::unique_ptr<ThreadPool> pack_pool;
-    if (prepack && prepack_enabled())
+    if (opt.prepack && prepack_enabled())
         pack_pool = std::make_unique<ThreadPool>(int(std::clamp(std::thread::hardware_concurrency(), 1u, 8u)));
     const TensorBinder L(r, c, T, static_cast<int>(embd_ids.size()), m->made_tables_, pack_pool.get(),
                          m->kernel_layouts_);

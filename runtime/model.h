@@ -74,15 +74,23 @@ struct ActionWeights {
     std::vector<float> t_grid;
 };
 
+struct ModelLoadOptions {
+    // Lay every matrix used through linear() out in the kernels' panels now (kernels/kernels.h, pack_weights), so no
+    // matmul call re-packs; the file's pages of those matrices are then released. false (or env
+    // THINKPROPRIO_PREPACK=0) keeps them in the file's row layout (matmul packs per call).
+    bool prepack = true;
+    // Recompute every tensor's CRC-32C and compare it with the file's (GGUFReader::check_tensor_checksums) before
+    // anything is read: a changed byte anywhere fails the load (ErrorKind::Corrupt) naming the tensor. Reads the
+    // whole file once (the CRC's speed: README, "Reliability"); a file without checksums is an error.
+    bool verify_checksums = false;
+};
+
 class Model {
 public:
     // Opens and validates the file against the tensor table (runtime/tensor_table.h): every required tensor is
     // present, every present one has the table's shape and a type its role allows; absent optional tensors take the
     // table's default. Errors name the file and the tensor or key.
-    // prepack: lay every matrix used through linear() out in the kernels' panels now (kernels/kernels.h,
-    // pack_weights), so no matmul call re-packs; the file's pages of those matrices are then released. false (or
-    // env THINKPROPRIO_PREPACK=0) keeps them in the file's row layout (matmul packs per call).
-    static std::unique_ptr<Model> load(const std::string& path, bool prepack = true);
+    static std::unique_ptr<Model> load(const std::string& path, const ModelLoadOptions& opt = ModelLoadOptions());
 
     // A model with only a configuration and no file, whose public weight views the caller fills (the converter
     // uses it to compute the precomputed tables with the runtime's own code).

@@ -11,6 +11,7 @@
 #include <limits>
 #include <new>
 #include <random>
+#include <set>
 #include <sstream>
 #include <string>
 #include <vector>
@@ -18,7 +19,9 @@
 #include <nlohmann/json.hpp>
 
 #include "base/error.h"
+#include "formats/crc32c.h"
 #include "formats/gguf.h"
+#include "tests/test_expect.h"
 #include "tests/test_util.h"
 
 using namespace tp;
@@ -941,4 +944,115 @@ TEST(Inspect, MissingOrCorruptFileExit1NamingIt) {
     EXPECT_TRUE(contains(r.err, bad)) << r.err;
     EXPECT_TRUE(contains(r.err, "version 2")) << r.err;
     EXPECT_TRUE(r.out.empty());
+}
+
+// Per-tensor CRC-32C (issue 14): a flipped byte anywhere in any tensor's data, of every tensor type, is found and
+// named; the alignment padding is not covered; a file without checksums, or with a malformed key, is an error.
+TEST(GGUF, TensorChecksumsCatchAFlippedByteInEveryTensorType) {
+    const std::string dir = tp_test::temp_dir("gguf-crc");
+    const std::vector<TensorCase> cases = all_tensor_cases();
+    GGUFWriter w;
+    w.set("general.architecture", GGUFValue::str("thinkproprio"));
+    for (const TensorCase& c : cases) w.add_tensor_copy(c.name, c.type, c.dims, c.data.data());
+    w.set_tensor_checksums(true);
+    const std::string path = dir + "/crc.gguf";
+    w.write(path);
+    const std::string good = tp_test::read_file(path);
+    std::vector<size_t> at(cases.size());
+    {
+        GGUFReader r(path);
+        ASSERT_TRUE(r.has_tensor_checksums());
+        EXPECT_TRUE(r.verify_tensor_checksums().empty());
+        EXPECT_NO_THROW(r.check_tensor_checksums());
+        const GGUFValue& v = r.get(kTensorChecksumKey);
+        ASSERT_EQ(v.array.size(), cases.size());
+        for (size_t k = 0; k < cases.size(); ++k) {
+            EXPECT_EQ(v.array[k].u, crc32c(cases[k].data.data(), cases[k].data.size())) << cases[k].name;
+            at[k] = r.data_offset() + r.tensors()[k].offset;
+        }
+    }
+    const std::set<GGMLType> types = [&] {
+        std::set<GGMLType> t;
+        for (const TensorCase& c : cases) t.insert(c.type);
+        return t;
+    }();
+    EXPECT_EQ(types.size(), 7u) << "every tensor type: f32 f16 bf16 q8_0 q4_0 q4_k q6_k";
+    const std::string bad = dir + "/flipped.gguf";
+    for (size_t k = 0; k < cases.size(); ++k) {
+        const size_t n = cases[k].data.size();
+        for (size_t byte : {size_t(0), n / 2, n - 1}) {
+            for (uint8_t bit : {uint8_t(0x01), uint8_t(0x80)}) {
+                std::string f = good;
+                f[at[k] + byte] = static_cast<char>(f[at[k] + byte] ^ bit);
+                tp_test::write_file(bad, f);
+                GGUFReader r(bad);
+                const auto changed = r.verify_tensor_checksums();
+                ASSERT_EQ(changed.size(), 1u) << cases[k].name << " byte " << byte;
+                EXPECT_EQ(changed[0].tensor, cases[k].name);
+                EXPECT_EQ(changed[0].type, cases[k].type);
+                EXPECT_EQ(changed[0].nbytes, n);
+                try {
+                    r.check_tensor_checksums();
+                    ADD_FAILURE() << "no error for " << cases[k].name;
+                } catch (const tp::Error& e) {
+                    EXPECT_EQ(e.kind, tp::ErrorKind::Corrupt);
+                    const std::string m = e.what();
+                    EXPECT_NE(m.find(bad + ": tensor '" + cases[k].name + "' (" + ggml_type_name(cases[k].type)), std::string::npos) << m;
+                    EXPECT_NE(m.find("its bytes changed"), std::string::npos) << m;
+                }
+            }
+        }
+    }
+    {  // two changed tensors: both listed, the error names the first and counts the rest
+        std::string f = good;
+        f[at[1]] ^= 1;
+        f[at[4] + 3] ^= 1;
+        tp_test::write_file(bad, f);
+        GGUFReader r(bad);
+        const auto changed = r.verify_tensor_checksums();
+        ASSERT_EQ(changed.size(), 2u);
+        EXPECT_EQ(changed[0].tensor, cases[1].name);
+        EXPECT_EQ(changed[1].tensor, cases[4].name);
+        tp_test::expect_error([&] { r.check_tensor_checksums(); }, {cases[1].name, "(and 1 more tensors)"});
+    }
+    {  // the padding after a tensor is not part of its checksum
+        GGUFReader g(path);
+        const GGUFTensorInfo& t = g.tensor("t.bf16");  // 10 bytes, padded to 32
+        ASSERT_LT(t.nbytes % 32, 31u);
+        std::string f = good;
+        f[at[2] + t.nbytes] ^= 0x55;
+        tp_test::write_file(bad, f);
+        EXPECT_TRUE(GGUFReader(bad).verify_tensor_checksums().empty());
+    }
+    // a file without checksums: verifying it is an error that says so
+    GGUFWriter plain;
+    plain.add_tensor_copy("x", GGMLType::F32, {3, 5}, cases[0].data.data());
+    plain.write(dir + "/plain.gguf");
+    EXPECT_FALSE(GGUFReader(dir + "/plain.gguf").has_tensor_checksums());
+    tp_test::expect_error([&] { GGUFReader(dir + "/plain.gguf").verify_tensor_checksums(); },
+                          {dir + "/plain.gguf", "no per-tensor checksums", kTensorChecksumKey});
+    // the key cannot be set by hand (a stale copy would be written), and a malformed one is corrupt
+    tp_test::expect_error([&] { plain.set(kTensorChecksumKey, GGUFValue::u32(1)); }, {"computed by write()"});
+    // a malformed key: written under a name of the same length, then renamed in the file's bytes
+    std::string stand_in = kTensorChecksumKey;
+    stand_in.back() = 'X';
+    for (const GGUFValue& v : {GGUFValue::u32(1), GGUFValue::arr_i32({1}), GGUFValue::arr(GGUFType::UINT32, {})}) {
+        GGUFWriter odd;
+        odd.set(stand_in, v);
+        odd.add_tensor_copy("x", GGMLType::F32, {3, 5}, cases[0].data.data());
+        odd.write(dir + "/odd.gguf");
+        std::string f = tp_test::read_file(dir + "/odd.gguf");
+        const size_t k = f.find(stand_in);
+        ASSERT_NE(k, std::string::npos);
+        f.replace(k, stand_in.size(), kTensorChecksumKey);
+        tp_test::write_file(dir + "/odd.gguf", f);
+        try {
+            GGUFReader(dir + "/odd.gguf").verify_tensor_checksums();
+            ADD_FAILURE() << "malformed checksums accepted";
+        } catch (const tp::Error& e) {
+            EXPECT_EQ(e.kind, tp::ErrorKind::Corrupt);
+            EXPECT_NE(std::string(e.what()).find("expected an array of 1 uint32 (one per tensor)"), std::string::npos)
+                << e.what();
+        }
+    }
 }

@@ -1,4 +1,4 @@
-// `thinkproprio inspect FILE.gguf [--json] [--no-tensors]`: a GGUF file's header, metadata and tensor table, with
+// `thinkproprio inspect FILE.gguf [--json] [--no-tensors] [--verify]`: a GGUF file's header, metadata and tensor table, with
 // size totals. The file is fully validated by GGUFReader first, so a corrupt file gives one error line (exit 1).
 //
 // Text output: long arrays show their first items and the count, long strings are cut (with their byte length),
@@ -24,6 +24,11 @@
 // "nan", "inf", "-inf", strings as JSON strings (invalid UTF-8 replaced by U+FFFD). Arrays of at most 16 items are
 // JSON arrays; longer ones are abbreviated as {"type": "array", "element_type": T, "count": N, "head": [first 8]}.
 // "offset" is relative to the data section (as stored in the file); the file offset is data_offset + offset.
+//
+// --verify checks every tensor's CRC-32C against the file's thinkproprio.tensor_crc32c (written by convert) and
+// prints only that: "FILE: all N tensors match their CRC-32C" (exit 0), or one line per changed tensor on stderr
+// (exit 1); a file without checksums is an error (exit 1). With --json: {"file", "tensors", "changed": [{"tensor",
+// "type", "bytes", "stored", "actual"}]} (CRCs as "0x%08x" strings), exit 1 when "changed" is not empty.
 #include <algorithm>
 #include <charconv>
 #include <cmath>
@@ -254,17 +259,50 @@ std::string shape_text(const std::vector<int64_t>& shape) {
     return out + "]";
 }
 
+std::string crc_text(uint32_t v) {
+    char buf[16];
+    std::snprintf(buf, sizeof buf, "0x%08x", v);
+    return buf;
+}
+
+int verify_checksums(const tp::GGUFReader& r, bool json) {
+    const std::vector<tp::TensorChecksumMismatch> changed = r.verify_tensor_checksums();
+    if (json) {
+        Json o = Json::object();
+        o["file"] = r.path();
+        o["tensors"] = r.tensors().size();
+        Json list = Json::array();
+        for (const auto& c : changed)
+            list.push_back({{"tensor", c.tensor}, {"type", tp::ggml_type_name(c.type)}, {"bytes", c.nbytes},
+                            {"stored", crc_text(c.stored)}, {"actual", crc_text(c.actual)}});
+        o["changed"] = std::move(list);
+        std::printf("%s\n", o.dump(2, ' ', false, Json::error_handler_t::replace).c_str());
+    } else if (changed.empty()) {
+        std::printf("%s: all %zu tensors match their CRC-32C\n", r.path().c_str(), r.tensors().size());
+    } else {
+        for (const auto& c : changed)
+            std::fprintf(stderr, "%s: tensor '%s' (%s, %zu bytes): CRC-32C %s, the file stores %s: its bytes changed\n",
+                         r.path().c_str(), c.tensor.c_str(), tp::ggml_type_name(c.type), c.nbytes,
+                         crc_text(c.actual).c_str(), crc_text(c.stored).c_str());
+        std::fprintf(stderr, "%s: %zu of %zu tensors changed\n", r.path().c_str(), changed.size(), r.tensors().size());
+    }
+    return changed.empty() ? 0 : 1;
+}
+
 int inspect_main(int argc, char** argv) {
     CLI::App app{"Shows a GGUF file's metadata, tensor table (name, type, PyTorch-order shape, bytes) and totals.",
                  argv[0]};
     std::string path;
-    bool json = false, no_tensors = false;
+    bool json = false, no_tensors = false, verify = false;
     app.add_option("file", path, "GGUF file")->required();
     app.add_flag("--json", json, "print one JSON object instead of text");
     app.add_flag("--no-tensors", no_tensors, "leave out the per-tensor table (totals are still shown)");
+    app.add_flag("--verify", verify,
+                 "check every tensor's bytes against the CRC-32C stored by convert; name each changed tensor");
     tp_cli::parse_or_exit(app, argc, argv);
 
     tp::GGUFReader r(path);
+    if (verify) return verify_checksums(r, json);
     uint64_t params = 0, bytes = 0;
     for (const tp::GGUFTensorInfo& t : r.tensors()) {
         params += static_cast<uint64_t>(t.n_elements());

@@ -72,6 +72,7 @@ int run_main(int argc, char** argv) {
     tp_cli::ObservationArgs obs_args;
     int threads = 1, image_size = 0, repeat = 1;
     bool json = false;
+    tp::ModelLoadOptions load_opt;
     app.add_option("model", model_path, "model.gguf (from thinkproprio convert)")->required()->check(CLI::ExistingFile);
     tp_cli::add_observation_options(app, obs_args);
     app.add_option("--threads", threads, "worker threads")->check(CLI::Range(1, 256));
@@ -82,6 +83,8 @@ int run_main(int argc, char** argv) {
     app.add_option("--repeat", repeat, "run the step N times on the same state (the first run pays for page faults "
                    "on the mapped weights); timings are those of the last run")->check(CLI::Range(1, 10000));
     app.add_flag("--json", json, "print one JSON object");
+    app.add_flag("--verify", load_opt.verify_checksums,
+                 "check every tensor's CRC-32C before running (a changed byte is an error naming the tensor)");
     app.add_option("--dump", dump_dir, "write .npy files of the intermediates into this folder");
     tp_cli::ShieldCli shield;  // --scene S.json [--shield-policy P]: check the chunk (docs/shield.md)
     shield.add_options(app, "--shield-policy", false);
@@ -89,7 +92,7 @@ int run_main(int argc, char** argv) {
     if (!tp_cli::parse_observation_args(app, obs_args)) return 2;
     const tp::SamplerSpec spec = tp_cli::sampler_option(app, sampler);
 
-    auto model = tp::Model::load(model_path);
+    auto model = tp::Model::load(model_path, load_opt);
     const tp::ModelConfig& c = model->config();
     if (shield.enabled()) {
         if (!model->has_selector())

@@ -68,7 +68,7 @@ class _ContextParams(ctypes.Structure):
 
 
 class _ModelParams(ctypes.Structure):
-    _fields_ = [("validate_only", ctypes.c_int)]
+    _fields_ = [("validate_only", ctypes.c_int), ("verify_checksums", ctypes.c_int)]
 
 
 class _Result(ctypes.Structure):
@@ -181,11 +181,15 @@ def _snprintf_string(call):
 class Model:
     """A loaded model (memory-mapped, read-only; one Model may serve any number of contexts and threads)."""
 
-    def __init__(self, path):
+    def __init__(self, path, verify=False):
+        """verify=True: check every tensor's CRC-32C first (reads the whole file once); a changed byte raises Error
+        with status ERR_CORRUPT naming the tensor."""
         self._handle = None
         self.path = os.fspath(path)
         handle = ctypes.c_void_p()
-        _check(_lib.tp_model_load(self.path.encode(), _lib.tp_model_default_params(), ctypes.byref(handle)))
+        params = _lib.tp_model_default_params()
+        params.verify_checksums = 1 if verify else 0
+        _check(_lib.tp_model_load(self.path.encode(), params, ctypes.byref(handle)))
         self._handle = handle
         self.action_window = _lib.tp_model_action_window(handle)
         self.action_dim = _lib.tp_model_action_dim(handle)

@@ -86,9 +86,10 @@ class AgainstCApiAndCli(unittest.TestCase):
         prog = os.path.join(TMP, "sizes.c")
         with open(prog, "w") as f:
             f.write('#include <stddef.h>\n#include <stdio.h>\n#include "thinkproprio.h"\nint main(void) {\n'
-                    'printf("%zu %zu %zu %zu %zu %zu %zu\\n", sizeof(tp_image), sizeof(tp_observation),\n'
+                    'printf("%zu %zu %zu %zu %zu %zu %zu %zu\\n", sizeof(tp_image), sizeof(tp_observation),\n'
                     'sizeof(tp_context_params), sizeof(tp_result), offsetof(tp_observation, seed),\n'
-                    'offsetof(tp_context_params, abort_callback_data), offsetof(tp_result, ms_total));\n'
+                    'offsetof(tp_context_params, abort_callback_data), offsetof(tp_result, ms_total),\n'
+                    'sizeof(tp_model_params));\n'
                     'return 0; }\n')
         exe = os.path.join(TMP, "sizes")
         sh(["cc", "-std=c99", "-I", os.path.join(SRC, "include"), prog, "-o", exe])
@@ -96,7 +97,7 @@ class AgainstCApiAndCli(unittest.TestCase):
         m = thinkproprio
         got = [ctypes.sizeof(m._Image), ctypes.sizeof(m._Observation), ctypes.sizeof(m._ContextParams),
                ctypes.sizeof(m._Result), m._Observation.seed.offset, m._ContextParams.abort_callback_data.offset,
-               m._Result.ms_total.offset]
+               m._Result.ms_total.offset, ctypes.sizeof(m._ModelParams)]
         self.assertEqual(got, want)
 
     def test_model_queries(self):
@@ -264,6 +265,21 @@ class Misuse(unittest.TestCase):
         self.assertEqual(e.exception.status, thinkproprio.ERR_NONFINITE)
         self.assertIn("in the encoder output", e.exception.message)
         self.assertIn("no actions were produced", e.exception.message)
+
+    def test_verify_names_a_changed_tensor(self):
+        thinkproprio.Model(G.model_path, verify=True).close()  # convert stored the checksums; intact file loads
+        info = json.loads(sh([CLI, "inspect", G.model_path, "--json"]))
+        t = info["tensors"][len(info["tensors"]) // 2]
+        data = bytearray(open(G.model_path, "rb").read())
+        data[info["data_offset"] + t["offset"] + t["bytes"] // 2] ^= 0x04
+        bad = os.path.join(TMP, "flipped.gguf")
+        with open(bad, "wb") as f:
+            f.write(bytes(data))
+        thinkproprio.Model(bad).close()  # verify is opt-in
+        with self.assertRaises(thinkproprio.Error) as e:
+            thinkproprio.Model(bad, verify=True)
+        self.assertEqual(e.exception.status, thinkproprio.ERR_CORRUPT)
+        self.assertIn("tensor '%s'" % t["name"], e.exception.message)
 
     def test_read_image_rejects_a_broken_ppm(self):
         p = os.path.join(TMP, "short.ppm")
