@@ -106,7 +106,9 @@ TEST(DefaultConversion, LoaderChecksTheExactRowIds) {
     const std::vector<int64_t> ids = d.get_i64_array("thinkproprio.precomputed.embd_row_ids");
     auto rewrite = [&](const std::string& out, std::vector<int64_t> new_ids) {
         GGUFWriter w;
+        w.set_tensor_checksums(true);  // computed again for the copy (set() refuses the stored ones)
         for (const auto& [key, value] : d.metadata()) {
+            if (key == kTensorChecksumKey) continue;
             if (key != "thinkproprio.precomputed.embd_row_ids") {
                 w.set(key, value);
                 continue;

@@ -197,8 +197,9 @@ TEST(OptionalTensors, WithoutPrecomputedTablesTheStagesComputeThem) {
     for (const ModelTensor& t : model_tensors(v.cfg, 4))
         if (t.rule->flags & kPrecomputed) precomputed.insert(t.name);
     GGUFWriter w;
+    w.set_tensor_checksums(true);  // computed again for the copy (set() refuses the stored ones)
     for (const auto& [key, value] : r.metadata())
-        if (key != "thinkproprio.precomputed.t_grid") w.set(key, value);
+        if (key != "thinkproprio.precomputed.t_grid" && key != kTensorChecksumKey) w.set(key, value);
     size_t dropped = 0;
     for (const GGUFTensorInfo& t : r.tensors()) {
         if (precomputed.count(t.name)) {
