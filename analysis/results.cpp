@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <map>
 #include <set>
 
 #include "base/error.h"
@@ -165,7 +166,10 @@ ResultsFile read_results(const std::string& path, bool allow_partial_last) {
 std::vector<StepRecord> complete_episode(const ResultsFile& f) {
     if (f.steps.empty()) fail(f.path, ": no steps");
     const StepIdentity& first = f.steps[0].id;
-    std::vector<const StepRecord*> by_step(static_cast<size_t>(first.n_steps), nullptr);
+    // Indexed by the steps present, not by n_steps: one line claiming n_steps = 2^30 must not allocate 8 GiB
+    // (tests/selection_stats_test.cpp). Every step of 0 .. n_steps - 1 must appear, so a missing one is found
+    // among the first steps.size() + 1.
+    std::map<int, const StepRecord*> by_step;
     for (size_t i = 0; i < f.steps.size(); ++i) {
         const StepIdentity& id = f.steps[i].id;
         const std::string where = f.path + ":" + std::to_string(i + 1);
@@ -173,14 +177,14 @@ std::vector<StepRecord> complete_episode(const ResultsFile& f) {
             id.n_visual_tokens != first.n_visual_tokens || f.steps[i].sampler != f.steps[0].sampler)
             fail(where, ": episode / n_steps / model / n_visual_tokens / sampler differ from line 1 (one results file "
                  "holds one replay of one episode)");
-        if (by_step[static_cast<size_t>(id.step)]) fail(where, ": step ", id.step, " appears twice");
-        by_step[static_cast<size_t>(id.step)] = &f.steps[i];
+        if (!by_step.emplace(id.step, &f.steps[i]).second) fail(where, ": step ", id.step, " appears twice");
     }
     std::vector<StepRecord> out;
     for (int s = 0; s < first.n_steps; ++s) {
-        if (!by_step[static_cast<size_t>(s)])
+        auto it = by_step.find(s);
+        if (it == by_step.end())
             fail(f.path, ": step ", s, " of ", first.n_steps, " is missing (finish the replay with --resume)");
-        out.push_back(*by_step[static_cast<size_t>(s)]);
+        out.push_back(*it->second);
     }
     return out;
 }

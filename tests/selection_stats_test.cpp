@@ -1,5 +1,7 @@
 // Selection statistics (analysis/selection_stats.h) and results files (analysis/results.h): hand-made masks with
 // hand-computed statistics, the exact random-selection IoU against full enumeration, and the results-file checks.
+#include <sys/resource.h>
+
 #include <cmath>
 
 #include <gtest/gtest.h>
@@ -229,6 +231,21 @@ TEST(Results, BadFilesNameFileLineAndField) {
     auto s1 = nlohmann::json::parse(line("A", 1, 2, "x", {1}, {}));
     s1["sampler"] = "rk4:2";
     expect_results_error(s.dump() + "\n" + s1.dump() + "\n", {":2:", "sampler differ from line 1"}, true);
+}
+
+// Found while writing the results fuzz target (make fuzz; the fuzzer itself had not reached it in 90 s):
+// complete_episode sized a table by the first line's n_steps, so one line claiming n_steps = 2^30 allocated and
+// zeroed 8 GiB before reporting the missing steps.
+TEST(Results, HugeStepCountAllocatesNothingForIt) {
+    struct rusage before {};
+    getrusage(RUSAGE_SELF, &before);
+    expect_results_error(line("A", 0, 1 << 30, "x", {1}, {2}), {"PATH", "step 1 of 1073741824 is missing"}, true);
+    expect_results_error(line("A", (1 << 30) - 1, 1 << 30, "x", {1}, {2}), {"PATH", "step 0 of 1073741824 is missing"},
+                         true);
+    struct rusage after {};
+    getrusage(RUSAGE_SELF, &after);
+    EXPECT_LT(after.ru_maxrss - before.ru_maxrss, 64 * 1024) << "peak RSS grew by " << after.ru_maxrss - before.ru_maxrss
+                                                              << " KiB";
 }
 
 TEST(Results, PartialLastLineCanBeSkipped) {
