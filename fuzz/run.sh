@@ -8,13 +8,15 @@ set -u
 root=$(cd "$(dirname "$0")/.." && pwd)
 build=${FUZZ_BUILD:-$root/build-fuzz}
 seconds=${FUZZ_SECONDS:-60}
-targets=${FUZZ_TARGETS:-"gguf safetensors pytorch tokenizer_json bpe npy args scene"}
+targets=${FUZZ_TARGETS:-"gguf safetensors pytorch tokenizer_json bpe npy args scene episode results serve"}
 jobs=${JOBS:-2}
 if ! command -v clang++ >/dev/null; then
   echo "fuzz: clang++ not found; install Debian's clang (apt-get install clang, which brings libFuzzer)" >&2; exit 2
 fi
+launcher=()
+command -v ccache >/dev/null && launcher=(-DCMAKE_C_COMPILER_LAUNCHER=ccache -DCMAKE_CXX_COMPILER_LAUNCHER=ccache)
 cmake -S "$root" -B "$build" -DCMAKE_BUILD_TYPE=RelWithDebInfo -DTP_FUZZ=ON -DCMAKE_C_COMPILER=clang \
-  -DCMAKE_CXX_COMPILER=clang++ ${FUZZ_CMAKE_FLAGS:-} >/dev/null || exit 2
+  -DCMAKE_CXX_COMPILER=clang++ "${launcher[@]}" ${FUZZ_CMAKE_FLAGS:-} >/dev/null || exit 2
 names=()
 for t in $targets; do names+=("fuzz_$t"); done
 cmake --build "$build" -j "$jobs" --target "${names[@]}" || exit 2

@@ -8,7 +8,10 @@ root=$(cd "$(dirname "$0")/.." && pwd)
 build=${SANITIZE_BUILD:-$root/build-sanitize}
 jobs=${JOBS:-2}
 start=$(date +%s)
-cmake -S "$root" -B "$build" -DCMAKE_BUILD_TYPE=Release -DTP_SANITIZE=ON ${SANITIZE_CMAKE_FLAGS:-} >/dev/null || exit 2
+launcher=()
+command -v ccache >/dev/null && launcher=(-DCMAKE_C_COMPILER_LAUNCHER=ccache -DCMAKE_CXX_COMPILER_LAUNCHER=ccache)
+cmake -S "$root" -B "$build" -DCMAKE_BUILD_TYPE=Release -DTP_SANITIZE=ON "${launcher[@]}" ${SANITIZE_CMAKE_FLAGS:-} \
+  >/dev/null || exit 2
 cmake --build "$build" -j "$jobs" || exit 2
 built=$(date +%s)
 # (The Python module test preloads the ASan runtime into python3: CMakeLists.txt, TP_PYTHON_SANITIZE_ENV.)
