@@ -1,7 +1,7 @@
 #!/bin/bash
 # make soak [SOAK_N=N]: the C API soak (tests/soak/soak.c) on the synthetic tiny model at f32: N predicts (default
 # 10000) with repeated, fresh and invalid observations; prints the RSS after warm-up and at the end. Not part of
-# make test (about 5 min on one core here; README, "Reliability").
+# make test (about 2.5 min on one core here; README, "Reliability").
 set -eu
 build=${1:-build}
 n=${2:-10000}

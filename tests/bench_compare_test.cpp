@@ -95,12 +95,15 @@ TEST(Peaks, LoopsComputeTheirStatedRecurrence) {
     if (tp::isa_supported(tp::Isa::AVX2)) {
         EXPECT_EQ(tp::kern::peak_read_avx2(bytes, 4096), want);
     }
-    if (!ran) GTEST_SKIP() << "this CPU has neither AVX2 nor AVX-512: no peak loop runs (peaks reports 0)";
+    // A CPU feature, not a package install-deps.sh could add: a skip (one line) even under CI.
+    if (!ran)
+        GTEST_SKIP() << tp_test::skip_line("the AVX2 / AVX-512 peak loops",
+                                           "this CPU has neither AVX2 nor AVX-512 (peaks reports 0)");
 }
 
 TEST(BenchCompare, RunsOnTheTinyModelAndSkipsMissingPeers) {
     if (tp_test::run("python3 -c 'import json'").exit_code != 0)
-        GTEST_SKIP() << "python3 not found: scripts/bench_compare.py (make bench-compare) is not run";
+        TP_SKIP_TEST("scripts/bench_compare.py (make bench-compare)", "python3 not found (install-deps.sh installs it)");
     const std::string dir = tp_test::temp_dir("bench-compare");
     const std::string cmd = "python3 '" + tp_test::source_dir() + "/scripts/bench_compare.py' --build '" + TP_BINARY_DIR +
                             "' --config tiny --model-dir '" + dir + "' --steps 1 --warmup 0 --accuracy 3 --quick " +
