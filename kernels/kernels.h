@@ -137,6 +137,17 @@ std::unique_ptr<PackedWeights> pack_weights(const WeightRef& w, ThreadPool* pool
 // needed and is then reused, so repeated calls of the same shapes do not allocate.
 void matmul(const float* x, int64_t M, int64_t ldx, const WeightRef& W, const float* bias, float* y, int64_t ldy,
             ThreadPool* pool);
+// Several products of one x (e.g. a SwiGLU MLP's gate and up projections): y_i = x W_i^T + bias_i, each bitwise
+// as matmul computes it, in one parallel region (one hand-out of tiles over the pool instead of one per weight)
+// when they share K and the weight type and M takes the small-M path; else one matmul after another. No y_i may
+// overlap x, any W or another y.
+struct MatmulTarget {
+    WeightRef W;
+    const float* bias = nullptr;
+    float* y = nullptr;
+    int64_t ldy = 0;
+};
+void matmul_multi(const float* x, int64_t M, int64_t ldx, const MatmulTarget* targets, int count, ThreadPool* pool);
 // Plain scalar reference of the same contract. F32 / F16: f32 maths in naive k order (the ISA kernels agree within
 // rounding: they fuse multiply-adds); BF16 and Q8_0 / Q4_0: the exact sequence above (the ISA kernels agree bit for
 // bit).

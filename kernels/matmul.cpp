@@ -352,28 +352,42 @@ void matmul_residual(const float* x, int64_t M, int64_t ldx, const WeightRef& W,
         }
 }
 
+// matmul's argument checks (throwing tp::Error); false when there is nothing to compute (M or N is 0).
+bool check_args(const float* x, int64_t M, int64_t ldx, const WeightRef& W, const float* y, int64_t ldy) {
+    const int64_t N = W.rows, K = W.cols;
+    if (M < 0 || N < 0 || K < 0) fail("matmul: negative shape M=", M, " N=", N, " K=", K);
+    compute_format(W.type);        // throws for unsupported types
+    ggml_row_size(W.type, K);      // throws when K is not a multiple of the block size
+    if (W.packed && (W.packed->type() != W.type || W.packed->rows() != N || W.packed->cols() != K))
+        fail("matmul: pre-packed panels (", ggml_type_name(W.packed->type()), " ", W.packed->rows(), " x ",
+             W.packed->cols(), ") do not match the weight (", ggml_type_name(W.type), " ", N, " x ", K, ")");
+    if (M == 0 || N == 0) return false;
+    if (ldx < K) fail("matmul: ldx=", ldx, " is less than K=", K);
+    if (ldy < N) fail("matmul: ldy=", ldy, " is less than N=", N);
+    if (!y || (K > 0 && (!x || (!W.data && !W.packed)))) fail("matmul: null x, W.data or y");
+    return true;
+}
+
+bool residual_path(const WeightRef& W) {
+    const ComputeFormat f = compute_format(W.type);
+    return W.residual_activations && (f == ComputeFormat::Q8 || f == ComputeFormat::Q4);
+}
+
 }  // namespace
 
 void matmul(const float* x, int64_t M, int64_t ldx, const WeightRef& W, const float* bias, float* y, int64_t ldy,
             ThreadPool* pool) {
     const int64_t N = W.rows, K = W.cols;
-    if (M < 0 || N < 0 || K < 0) fail("matmul: negative shape M=", M, " N=", N, " K=", K);
-    const ComputeFormat fmt = compute_format(W.type);  // throws for unsupported types
-    const size_t stride = ggml_row_size(W.type, K);    // throws when K is not a multiple of the block size
-    if (W.packed && (W.packed->type() != W.type || W.packed->rows() != N || W.packed->cols() != K))
-        fail("matmul: pre-packed panels (", ggml_type_name(W.packed->type()), " ", W.packed->rows(), " x ",
-             W.packed->cols(), ") do not match the weight (", ggml_type_name(W.type), " ", N, " x ", K, ")");
-    if (M == 0 || N == 0) return;
-    if (ldx < K) fail("matmul: ldx=", ldx, " is less than K=", K);
-    if (ldy < N) fail("matmul: ldy=", ldy, " is less than N=", N);
-    if (!y || (K > 0 && (!x || (!W.data && !W.packed)))) fail("matmul: null x, W.data or y");
+    if (!check_args(x, M, ldx, W, y, ldy)) return;
+    const ComputeFormat fmt = compute_format(W.type);
+    const size_t stride = ggml_row_size(W.type, K);
     if (K == 0) {
         for (int64_t m = 0; m < M; ++m)
             for (int64_t n = 0; n < N; ++n) y[m * ldy + n] = bias ? bias[n] : 0.0f;
         return;
     }
 
-    if (W.residual_activations && (fmt == ComputeFormat::Q8 || fmt == ComputeFormat::Q4)) {
+    if (residual_path(W)) {
         matmul_residual(x, M, ldx, W, bias, y, ldy, pool);
         return;
     }
@@ -438,6 +452,61 @@ void matmul(const float* x, int64_t M, int64_t ldx, const WeightRef& W, const fl
             if (n0 < n1 && m0 < m1) gemm(P, m0, m1, n0, n1, scratch);
         }
     });
+}
+
+void matmul_multi(const float* x, int64_t M, int64_t ldx, const MatmulTarget* t, int count, ThreadPool* pool) {
+    constexpr int kMaxFused = 4;
+    for (int g0 = 0; g0 < count; g0 += kMaxFused) {
+        const int n = std::min(kMaxFused, count - g0);
+        const MatmulTarget* g = t + g0;
+        // One region only when every product takes the small-M path with the same prepared activations.
+        bool fuse = n > 1 && M > 0 && g[0].W.cols > 0;
+        for (int i = 0; i < n && fuse; ++i)
+            fuse = g[i].W.type == g[0].W.type && g[i].W.cols == g[0].W.cols && g[i].W.rows > 0 && !residual_path(g[i].W);
+        const ComputeFormat fmt = compute_format(g[0].W.type);
+        const IsaKernels& isa = kernels_for(active_isa());
+        const FormatKernels& k = *isa.fmt[int(fmt)];
+        if (fuse) fuse = ceil_div(M, k.mr) <= kSmallMRowBlocks;
+        if (!fuse) {
+            for (int i = 0; i < n; ++i) matmul(x, M, ldx, g[i].W, g[i].bias, g[i].y, g[i].ldy, pool);
+            continue;
+        }
+        for (int i = 0; i < n; ++i) check_args(x, M, ldx, g[i].W, g[i].y, g[i].ldy);
+        const int64_t K = g[0].W.cols;
+        MatmulProblem probs[kMaxFused];
+        int64_t units[kMaxFused], total_units = 0;
+        double macs = 0;
+        size_t need = 0;
+        for (int i = 0; i < n; ++i) {
+            const WeightRef& W = g[i].W;
+            probs[i] = MatmulProblem{x, M, ldx, W.type, static_cast<const uint8_t*>(W.data), ggml_row_size(W.type, K),
+                                     W.rows, K, g[i].bias, g[i].y, g[i].ldy};
+            units[i] = ceil_div(W.rows, k.nr);
+            total_units += units[i];
+            macs += double(M) * double(W.rows) * double(K);
+            need = std::max(need, small_m_scratch(Panels{int(fmt), k, *isa.f32, probs[i], W.packed}));
+        }
+        const SmallM s = small_m_prepare(Panels{int(fmt), k, *isa.f32, probs[0], g[0].W.packed},
+                                         t_act.get(small_m_act_bytes(Panels{int(fmt), k, *isa.f32, probs[0], nullptr}, M)));
+        const size_t tile_bytes = kern::panel_bytes(int(fmt), K) * size_t(k.nr / kPanel);
+        const int64_t grain = std::max<int64_t>(1, int64_t(kSmallMChunkBytes / tile_bytes));
+        // Units of the products one after another; a chunk may span two.
+        auto tiles = [&](int64_t tb, int64_t te, int) {
+            uint8_t* scratch = need ? t_scratch.get(need) : nullptr;
+            int64_t base = 0;
+            for (int i = 0; i < n; base += units[i], ++i) {
+                const int64_t lo = std::max(tb, base), hi = std::min(te, base + units[i]);
+                if (lo < hi)
+                    small_m(Panels{int(fmt), k, *isa.f32, probs[i], g[i].W.packed}, s, (lo - base) * k.nr,
+                            std::min(probs[i].N, (hi - base) * k.nr), scratch);
+            }
+        };
+        const int T = pool ? pool->size() : 1;
+        if (T <= 1 || macs < 2 * kMinMacsPerThread || total_units <= grain)
+            tiles(0, total_units, 0);
+        else
+            pool->parallel_for(total_units, grain, tiles);
+    }
 }
 
 std::unique_ptr<PackedWeights> pack_weights(const WeightRef& w, ThreadPool* pool) {

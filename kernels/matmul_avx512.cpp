@@ -161,6 +161,8 @@ void ukernel(int kc, const float* ap, const float* bp, size_t panel_stride, floa
         for (int i = 0; i < R; ++i) c0[i] = c1[i] = _mm512_setzero_ps();
     }
     for (int k = 0; k < kc; ++k) {
+        _mm_prefetch(reinterpret_cast<const char*>(bp + k * kPanel) + kPrefetchBytes, _MM_HINT_T0);
+        if (TWO) _mm_prefetch(reinterpret_cast<const char*>(bp1 + k * kPanel) + kPrefetchBytes, _MM_HINT_T0);
         const __m512 b0 = _mm512_load_ps(bp + k * kPanel);
         const __m512 b1 = TWO ? _mm512_load_ps(bp1 + k * kPanel) : b0;
         const float* a = ap + k * R;

@@ -67,6 +67,8 @@ void ukernel_r(int kc, const uint32_t* ap, const uint8_t* bp, size_t panel_strid
     }
     const int pairs = (kc + 1) / 2;
     for (int p = 0; p < pairs; ++p) {
+        _mm_prefetch(reinterpret_cast<const char*>(bp + size_t(p) * 64) + kPrefetchBytes, _MM_HINT_T0);
+        if (TWO) _mm_prefetch(reinterpret_cast<const char*>(bp1 + size_t(p) * 64) + kPrefetchBytes, _MM_HINT_T0);
         const __m512bh b0 = (__m512bh)_mm512_load_si512(bp + size_t(p) * 64);
         const __m512bh b1 = TWO ? (__m512bh)_mm512_load_si512(bp1 + size_t(p) * 64) : b0;
         const uint32_t* a = ap + p * R;

@@ -92,6 +92,11 @@ void ukernel_r(int kc, const uint8_t* ap, const uint8_t* bp, size_t panel_stride
         #pragma GCC unroll 8
         for (int i = 0; i < R; ++i) s0[i] = s1[i] = _mm512_set1_epi32(corr[i]);
         #pragma GCC unroll 8
+        for (int g = 0; g < (Q8 ? 8 : 4); ++g) {  // (kernels/matmul_internal.h, kPrefetchBytes)
+            _mm_prefetch(reinterpret_cast<const char*>(w0 + g * 64) + kPrefetchBytes, _MM_HINT_T0);
+            if (TWO) _mm_prefetch(reinterpret_cast<const char*>(w1 + g * 64) + kPrefetchBytes, _MM_HINT_T0);
+        }
+        #pragma GCC unroll 8
         for (int g = 0; g < 8; ++g) {
             __m512i wv0, wv1;
             if (Q8) {

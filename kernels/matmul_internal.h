@@ -28,6 +28,12 @@ namespace kern {
 //  Q4:   the same records with 256 bytes per block: byte [pair j < 4][16][4] holds group 2 j in its low nibble and
 //        group 2 j + 1 in its high nibble, each the unsigned nibble q (weight = d * (q - 8)).
 constexpr int kPanel = 16;
+// The AVX-512 micro-kernels prefetch each weight panel this many bytes ahead of the line they read. On the small-M
+// path the panels stream from DRAM once per call, and the hardware prefetcher alone leaves the loads waiting
+// (measured on the 2-core EPYC (Zen 5) with M = 10, K = 1024, one thread, CPU time: f32 +25-35 %, bf16 / q8 about
+// +10-20 %; 8 KB was worse than 4 KB). Harmless elsewhere: panels of the blocked path are already in cache, and a
+// prefetch past the end of a buffer cannot fault.
+constexpr int kPrefetchBytes = 4096;
 constexpr int kQ8BlockData = 512;  // bytes of one 32-block of one panel
 constexpr int kQ4BlockData = 256;
 constexpr int kQRecordHeader = 64;   // f16 scales of two blocks, 16 columns each

@@ -202,8 +202,10 @@ void flow_velocity(const Model& m, const ActionContext& ctx, const TimeCondition
         for (int t = 0; t < T; ++t)
             for (int i = 0; i < A; ++i)
                 s.normed[t * A + i] = s.normed[t * A + i] * (1.0f + scale_mlp[i]) + shift_mlp[i];
-        linear(s.normed.data(), T, k.ffn_gate, nullptr, s.gate.data(), pool);
-        linear(s.normed.data(), T, k.ffn_up, nullptr, s.up.data(), pool);
+        // gate and up share their input: one parallel region for both (bitwise the two linear() calls)
+        const MatmulTarget mlp_in[2] = {{k.ffn_gate.matrix(), nullptr, s.gate.data(), H},
+                                        {k.ffn_up.matrix(), nullptr, s.up.data(), H}};
+        matmul_multi(s.normed.data(), T, A, mlp_in, 2, pool);
         silu(s.gate.data(), static_cast<int64_t>(T) * H);
         for (size_t i = 0; i < s.gate.size(); ++i) s.gate[i] *= s.up[i];
         linear(s.gate.data(), T, k.ffn_down, nullptr, s.branch.data(), pool);

@@ -321,6 +321,69 @@ TEST(Matmul, BitwiseIdenticalForAnyThreadCount) {
     }
 }
 
+// matmul_multi: each product bitwise as its own matmul call, fused (same K and type, small M; a chunk of tiles
+// may span two products) or not (different K, large M, residual activations), pre-packed or not, any pool size.
+TEST(Matmul, MultiEqualsSeparateCallsBitwise) {
+    IsaGuard guard;
+    tp::ThreadPool p1(1), p2(2), p3(3);
+    struct Case {
+        int64_t M, N0, N1, N2, K0, K2;
+        bool residual;
+    };
+    const std::vector<Case> cases = {{10, 2816 / 4, 2816 / 4, 300, 1024, 1024, false},
+                                     {3, 100, 33, 517, 256, 256, false},
+                                     {10, 64, 200, 96, 512, 256, false},   // third K differs: not fused
+                                     {100, 64, 80, 48, 256, 256, false},   // large M: not fused
+                                     {10, 64, 128, 40, 256, 256, true}};   // residual activations: not fused
+    for (Isa isa : supported_isas()) {
+        tp::set_active_isa(isa);
+        for (GGMLType t : kTypes) {
+            uint32_t seed = 300;
+            for (const Case& c : cases) {
+                std::mt19937 rng(seed++);
+                const int64_t ks[3] = {c.K0, c.K0, c.K2}, ns[3] = {c.N0, c.N1, c.N2};
+                const int64_t ldx = std::max(c.K0, c.K2) + 3;
+                const std::vector<float> x = randv(size_t(c.M * ldx), rng);
+                std::vector<Weights> w;
+                std::vector<std::vector<float>> bias;
+                for (int i = 0; i < 3; ++i) {
+                    w.push_back(make_weights(t, ns[i], ks[i], rng));
+                    bias.push_back(randv(size_t(ns[i]), rng));
+                }
+                for (bool packed : {false, true}) {
+                    if (packed)
+                        for (Weights& wi : w) wi.packed = tp::pack_weights(wi.ref(), &p2);
+                    std::vector<std::vector<float>> want(3);
+                    std::vector<tp::WeightRef> refs(3);
+                    for (int i = 0; i < 3; ++i) {
+                        refs[i] = packed ? w[size_t(i)].packed_ref() : w[size_t(i)].ref();
+                        refs[i].residual_activations = c.residual;
+                        want[size_t(i)].assign(size_t(c.M * (ns[i] + 1)), kSentinel);
+                        tp::matmul(x.data(), c.M, ldx, refs[size_t(i)], i == 1 ? nullptr : bias[size_t(i)].data(),
+                                   want[size_t(i)].data(), ns[i] + 1, &p2);
+                    }
+                    for (tp::ThreadPool* pool : {static_cast<tp::ThreadPool*>(nullptr), &p1, &p2, &p3}) {
+                        std::vector<std::vector<float>> got(3);
+                        tp::MatmulTarget targets[3];
+                        for (int i = 0; i < 3; ++i) {
+                            got[size_t(i)].assign(size_t(c.M * (ns[i] + 1)), kSentinel);
+                            targets[i] = {refs[size_t(i)], i == 1 ? nullptr : bias[size_t(i)].data(),
+                                          got[size_t(i)].data(), ns[i] + 1};
+                        }
+                        tp::matmul_multi(x.data(), c.M, ldx, targets, 3, pool);
+                        for (int i = 0; i < 3; ++i)
+                            ASSERT_EQ(0, std::memcmp(got[size_t(i)].data(), want[size_t(i)].data(),
+                                                     got[size_t(i)].size() * sizeof(float)))
+                                << describe(isa, t, c.M, ns[i], ks[i], i != 1) << " product " << i
+                                << (packed ? " pre-packed" : "") << " with "
+                                << (pool ? pool->size() : 0) << " threads";
+                    }
+                }
+            }
+        }
+    }
+}
+
 TEST(Matmul, ScalarAndSimdF32AgreeWithinTolerance) {
     IsaGuard guard;
     const Problem p = make_problem(GGMLType::F32, 77, 130, 300, true, 0, 0, 42);
