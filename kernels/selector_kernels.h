@@ -20,10 +20,11 @@ struct SelectorKernels {
     const char* name;
     // out[r * ldo + k] = sum_d a[r * D + d] * b[k * D + d] in double, for r < na, k < nb (the branches' logits).
     void (*dot_f64)(const double* a, int64_t na, const double* b, int64_t nb, int64_t D, double* out, int64_t ldo);
-    // q[r * D + d] = sum_k e[r * n + k] * g[k * D + d] in f32, for r < ne, d < D (guided queries: softmax weights
-    // times guide rows). Each element's arithmetic depends only on its weights row and g (never on r or ne).
+    // q[r * D + d] = sum_k e[r * n + k] * g[k * D + d] in f32, for r < ne, d < D (the vote scores: softmax weights
+    // times the rows of P, D = N_v). Each element's arithmetic depends only on its weights row and g (never on r or ne).
     void (*weighted_sum_f32)(const float* e, int64_t ne, const float* g, int64_t n, int64_t D, float* q);
-    // s[r * lds + j] = sum_d q[r * D + d] * h[j * D + d] in f32, for r < nq, j < nh (the vote scores).
+    // s[r * lds + j] = sum_d q[r * D + d] * h[j * D + d] in f32, for r < nq, j < nh (the guide-visual products
+    // P = G' H^T).
     // Each element's arithmetic depends only on its two rows (never on r, j, nq or nh).
     void (*scores_f32)(const float* q, int64_t nq, const float* h, int64_t nh, int64_t D, float* s, int64_t lds);
     int64_t (*scores_depth)(int64_t D);        // depth of scores_f32 for rows of length D

@@ -107,20 +107,20 @@ double selector_score_error_bound(const SelectorBoundTerms& t) {
     // docs/selector-bound.md derives each term; the names follow it.
     const double D = static_cast<double>(t.D), n = static_cast<double>(t.n_guide), u = kU32;
     const double u1 = u + gamma_n(D + 8, kU64) * (1 + u);        // H = fl32(hd), hd = h (1 + gamma_{D+8})
-    const double hmax = t.hmax / (1 - u1) * (1 + 0x1p-50);       // >= max_j ||h_j|| (exact rows)
+    const double hmax = t.hmax / (1 - u1) * (1 + 0x1p-50);       // >= max_j ||h_j|| (exact rows), >= max_j ||H_j||
     const double e2d = std::exp(2 * t.delta) * (1 + 0x1p-50);    // >= e^{2 Delta}
     const double beta = e2d * (1 + 0x1p-40) * (1 + u) * (1 + u) - 1;
-    const double rho = e2d * (beta + gamma_n(static_cast<double>(t.weighted_sum_depth), u) * (1 + beta));
-    const double qstar = t.q_norm + rho * t.r;                   // >= ||Q*||
-    const double e32 = hmax * ((gamma_n(static_cast<double>(t.scores_depth), u) + u1) * t.q_norm + (1 + u1) * rho * t.r);
+    const double rz = e2d * (1 + 0x1p-40) * t.r * (1 + 0x1p-50); // >= sum_k Z p_k ||g_k * w_q||  >= ||Q*||
+    const double gs = gamma_n(static_cast<double>(t.scores_depth), u);        // P = G' H^T
+    const double gw = gamma_n(static_cast<double>(t.weighted_sum_depth), u);  // s = E P
+    const double e32 = hmax * ((1 + u) * (1 + u) * t.r * (gw * (1 + gs) + gs) + (beta + u1) * rz);
     // The double reference's own error in the same units (so a certified vote is also the reference's vote).
     const double beta64 = e2d * (1 + 0x1p-40) * (1 + kU64) * (1 + kU64) - 1;
     const double rho64 = e2d * (beta64 + gamma_n(n + 1, kU64) * (1 + beta64));
-    const double e64 = hmax * (rho64 * t.r + (gamma_n(2 * D + 16, kU64) + 3 * kU64) * (1 + rho64) * qstar);
+    const double e64 = hmax * (rho64 * t.r + (gamma_n(2 * D + 16, kU64) + 3 * kU64) * (1 + rho64) * rz);
     // Gradual underflow: at most 2^-150 absolute per f32 rounding, 2^-1074 per double one.
     const double sd = std::sqrt(D);
-    const double t32 = 0x1p-148 * (2 * D + sd * qstar + sd * hmax * (n + 2 * static_cast<double>(t.weighted_sum_depth)) +
-                                   hmax * t.g_norm_sum);
+    const double t32 = 0x1p-148 * (n + 2) * (D + 2) * (1 + sd) * (1 + hmax) * (1 + t.g_norm_sum);
     const double t64 = 0x1p-1000 * (D + n + 8) * (D + n + 8) * (1 + hmax) * (1 + t.g_abs_max) * (1 + n) * (1 + sd);
     return (e32 + e64 + t32 + t64) * (1 + 0x1p-20);
 }
@@ -143,54 +143,24 @@ void selector_votes(const float* Hv, int Nv, int D, const float* visual_norm, co
                     SelectorVotes& out, ThreadPool* pool, const SelectorVoteOptions& opt) {
     const SelectorKernels& K = opt.kernels ? *opt.kernels : selector_kernels();
     const size_t ND = static_cast<size_t>(Nv) * D;
-
-    // 1. Normalised visual rows: hd (double, the reference's), H = fl32(hd) for the scores, and their norms.
-    out.hd.resize(ND);
-    out.hf.resize(ND);
-    out.hnorm.resize(2 * static_cast<size_t>(Nv));
-    auto visual_rows = [&](int64_t j0, int64_t j1, int) {
-        normalised_visual_rows(Hv, static_cast<int>(j0), static_cast<int>(j1), D, visual_norm, out.hd.data());
-        for (int64_t j = j0; j < j1; ++j) {
-            const size_t o = static_cast<size_t>(j) * D;
-            for (int d = 0; d < D; ++d) out.hf[o + d] = static_cast<float>(out.hd[o + d]);
-            out.hnorm[j] = norm_up(&out.hd[o], D);
-            out.hnorm[Nv + j] = norm_up(&out.hf[o], D);
-        }
+    auto run = [pool](int64_t n, int64_t grain, auto&& fn) {  // grain: indices per claimed chunk
+        if (pool)
+            pool->parallel_for(n, grain, fn);
+        else
+            fn(0, n, 0);
     };
-    if (pool)
-        pool->parallel_for(Nv, 8, visual_rows);  // 8 rows a chunk: one row is too little work per claim
-    else
-        visual_rows(0, Nv, 0);
-    double hmax = 0;
-    for (int j = 0; j < Nv; ++j) hmax = std::max(hmax, out.hnorm[Nv + j]);
 
-    // 2. Per branch: guide rows in double (logits), G' = fl32(g * w_q) (queries; the product is exact in double),
-    // and the norms the bound needs.
     int max_ng = 0;
-    double g_norm_max[2] = {0, 0}, g_norm_sum[2] = {0, 0}, g_abs_max[2] = {0, 0};
     for (int b = 0; b < 2; ++b) {
         const int Ng = branch[b].n;
-        const float* g = branch[b].guide;
-        const float* w = branch[b].query_norm;
         max_ng = std::max(max_ng, Ng);
-        out.gd[b].assign(g, g + static_cast<size_t>(Ng) * D);
+        out.gd[b].resize(static_cast<size_t>(Ng) * D);
         out.gq[b].resize(static_cast<size_t>(Ng) * D);
         out.gnorm[b].resize(Ng);
         out.gwnorm[b].resize(Ng);
-        for (int k = 0; k < Ng; ++k) {
-            const size_t o = static_cast<size_t>(k) * D;
-            double ss = 0;
-            for (int d = 0; d < D; ++d) {
-                const double gw = static_cast<double>(g[o + d]) * (w ? w[d] : 1.0f);
-                out.gq[b][o + d] = static_cast<float>(gw);
-                ss += gw * gw;
-                g_abs_max[b] = std::max(g_abs_max[b], std::fabs(static_cast<double>(g[o + d])));
-            }
-            out.gwnorm[b][k] = std::sqrt(ss) * (1 + static_cast<double>(D + 4) * 0x1p-52);
-            out.gnorm[b][k] = norm_up(g + o, D);
-            g_norm_max[b] = std::max(g_norm_max[b], out.gnorm[b][k]);
-            g_norm_sum[b] += norm_up(&out.gq[b][o], D);
-        }
+        out.gqnorm[b].resize(Ng);
+        out.gabs[b].resize(Ng);
+        out.gh[b].resize(static_cast<size_t>(Ng) * Nv);
         out.argmax[b].assign(Nv, 0);  // rows of a branch without guide rows all vote for column 0 (all scores tie)
         out.fallback[b].assign(Nv, 0);
         out.fallback_rows[b] = 0;
@@ -204,23 +174,89 @@ void selector_votes(const float* Hv, int Nv, int D, const float* visual_norm, co
     }
     if (Nv == 0 || (branch[0].n == 0 && branch[1].n == 0)) return;
 
-    // 3. Fused pass over blocks of rows: logits, softmax weights, guided queries of both branches, then every
-    // query's scores against all visual rows, top-two margins, certification or the double fallback.
-    const int n_workers = pool ? pool->size() : 1;
+    // 1. One parallel pass over the visual rows [0, Nv) and then both branches' guide rows. Visual rows: hd
+    // (double, the reference's), H = fl32(hd) for the scores, and their norms. Guide rows: g in double (logits),
+    // G' = fl32(g * w_q) (the product is exact in double, so each element is rounded once), and the norms the
+    // bound needs.
+    out.hd.resize(ND);
+    out.hf.resize(ND);
+    out.hnorm.resize(2 * static_cast<size_t>(Nv));
+    const int n0 = branch[0].n;
+    auto rows = [&](int64_t i0, int64_t i1, int) {
+        const int64_t v1 = std::min<int64_t>(i1, Nv);
+        if (i0 < v1) normalised_visual_rows(Hv, static_cast<int>(i0), static_cast<int>(v1), D, visual_norm, out.hd.data());
+        for (int64_t j = i0; j < v1; ++j) {
+            const size_t o = static_cast<size_t>(j) * D;
+            for (int d = 0; d < D; ++d) out.hf[o + d] = static_cast<float>(out.hd[o + d]);
+            out.hnorm[j] = norm_up(&out.hd[o], D);
+            out.hnorm[Nv + j] = norm_up(&out.hf[o], D);
+        }
+        for (int64_t i = std::max<int64_t>(i0, Nv); i < i1; ++i) {
+            const int b = i - Nv < n0 ? 0 : 1;
+            const int k = static_cast<int>(i - Nv) - (b ? n0 : 0);
+            const size_t o = static_cast<size_t>(k) * D;
+            const float* g = branch[b].guide + o;
+            const float* w = branch[b].query_norm;
+            double* gd = &out.gd[b][o];
+            float* gq = &out.gq[b][o];
+            double ss = 0, amax = 0;
+            for (int d = 0; d < D; ++d) {
+                const double gw = static_cast<double>(g[d]) * (w ? w[d] : 1.0f);
+                gd[d] = g[d];
+                gq[d] = static_cast<float>(gw);
+                ss += gw * gw;
+                amax = std::max(amax, std::fabs(gd[d]));
+            }
+            out.gwnorm[b][k] = std::sqrt(ss) * (1 + static_cast<double>(D + 4) * 0x1p-52);
+            out.gnorm[b][k] = norm_up(g, D);
+            out.gqnorm[b][k] = norm_up(gq, D);
+            out.gabs[b][k] = amax;
+        }
+    };
+    run(Nv + branch[0].n + branch[1].n, 8, rows);  // 8 rows a chunk: one row is too little work per claim
+    double hmax = 0;
+    for (int j = 0; j < Nv; ++j) hmax = std::max(hmax, out.hnorm[Nv + j]);
+    double g_norm_max[2] = {0, 0}, g_norm_sum[2] = {0, 0}, g_abs_max[2] = {0, 0};
+    for (int b = 0; b < 2; ++b)
+        for (int k = 0; k < branch[b].n; ++k) {  // in k order: the sum is the same for every split
+            g_norm_max[b] = std::max(g_norm_max[b], out.gnorm[b][k]);
+            g_norm_sum[b] += out.gqnorm[b][k];
+            g_abs_max[b] = std::max(g_abs_max[b], out.gabs[b][k]);
+        }
+
+    // 2. The guide-visual products P_b = G'_b H^T [Ng, Nv] (f32), tiles of 4 guide rows over both branches. A vote
+    // score is a softmax-weighted sum of one row of P's columns: s_ij = sum_k e_ik P_kj = (sum_k e_ik G'_k) . H_j,
+    // so the guided queries are never formed and the scores cost Ng instead of D products each.
+    constexpr int kGuideTile = 4;
+    const int tiles0 = (branch[0].n + kGuideTile - 1) / kGuideTile;
+    const int tiles = tiles0 + (branch[1].n + kGuideTile - 1) / kGuideTile;
+    auto products = [&](int64_t t0, int64_t t1, int) {
+        for (int64_t t = t0; t < t1; ++t) {
+            const int b = t < tiles0 ? 0 : 1;
+            const int k0 = static_cast<int>(t - (b ? tiles0 : 0)) * kGuideTile;
+            const int nk = std::min(kGuideTile, branch[b].n - k0);
+            K.scores_f32(&out.gq[b][static_cast<size_t>(k0) * D], nk, out.hf.data(), Nv, D,
+                         &out.gh[b][static_cast<size_t>(k0) * Nv], Nv);
+        }
+    };
+    run(tiles, 1, products);
+
+    // 3. Fused pass over blocks of rows: logits (double), softmax weights and both branches' scores (s = E P),
+    // top-two margins, certification or the double fallback.
+    const int n_slots = pool ? pool->size() : 1;
     const size_t dwork = static_cast<size_t>(kRowBlock) * max_ng + max_ng + 2 * static_cast<size_t>(D);
-    const size_t fwork = static_cast<size_t>(kRowBlock) * max_ng + 2 * kRowBlock * (static_cast<size_t>(D) + Nv);
-    out.work.resize(dwork * n_workers);
-    out.fwork.resize(fwork * n_workers);
+    const size_t fwork = static_cast<size_t>(kRowBlock) * max_ng + 2 * static_cast<size_t>(kRowBlock) * Nv;
+    out.work.resize(dwork * n_slots);
+    out.fwork.resize(fwork * n_slots);
     const int n_blocks = (Nv + kRowBlock - 1) / kRowBlock;
     const double inv_sqrt_d = 1.0 / std::sqrt(static_cast<double>(D));
     const double logit_gamma = gamma_n(2.0 * D + 16, kU64) * (1 + 0x1p-40);
 
-    auto blocks = [&](int64_t blk0, int64_t blk1, int worker) {
-        double* logits = &out.work[dwork * worker];
+    auto blocks = [&](int64_t blk0, int64_t blk1, int slot) {
+        double* logits = &out.work[dwork * slot];
         double* ref_scratch = logits + static_cast<size_t>(kRowBlock) * max_ng;
-        float* weights = &out.fwork[fwork * worker];
-        float* Q = weights + static_cast<size_t>(kRowBlock) * max_ng;
-        float* S = Q + 2 * kRowBlock * static_cast<size_t>(D);
+        float* weights = &out.fwork[fwork * slot];
+        float* S = weights + static_cast<size_t>(kRowBlock) * max_ng;
         struct Query {
             int branch, row;
             double bound, scale;
@@ -233,10 +269,6 @@ void selector_votes(const float* Hv, int Nv, int D, const float* visual_norm, co
                 const int Ng = branch[b].n;
                 if (Ng == 0) continue;
                 K.dot_f64(&out.hd[static_cast<size_t>(i0) * D], nr, out.gd[b].data(), Ng, D, logits, Ng);
-                struct RowTerms {
-                    double r, z, delta;
-                    bool ok;
-                } terms[kRowBlock];
                 for (int r = 0; r < nr; ++r) {
                     const double* l = logits + static_cast<size_t>(r) * Ng;
                     float* w = weights + static_cast<size_t>(r) * Ng;
@@ -253,28 +285,22 @@ void selector_votes(const float* Hv, int Nv, int D, const float* visual_norm, co
                         R += e * out.gwnorm[b][k];
                         z += e;
                     }
-                    const double delta = inv_sqrt_d * (1 + 0x1p-50) * logit_gamma * out.hnorm[i0 + r] * g_norm_max[b] +
-                                         0x1p-50 * a_abs_max;
-                    terms[r] = {R * (1 + 0x1p-39) * (1 + static_cast<double>(Ng + 2) * 0x1p-52), z, delta, ok};
-                }
-                float* qb = Q + static_cast<size_t>(nq) * D;
-                K.weighted_sum_f32(weights, nr, out.gq[b].data(), Ng, D, qb);
-                for (int r = 0; r < nr; ++r) {
                     SelectorBoundTerms t;
                     t.D = D;
                     t.n_guide = Ng;
                     t.scores_depth = K.scores_depth(D);
                     t.weighted_sum_depth = K.weighted_sum_depth(Ng);
                     t.hmax = hmax;
-                    t.q_norm = norm_up(qb + static_cast<size_t>(r) * D, D);
-                    t.r = terms[r].r;
+                    t.r = R * (1 + 0x1p-39) * (1 + static_cast<double>(Ng + 2) * 0x1p-52);
                     t.g_norm_sum = g_norm_sum[b];
                     t.g_abs_max = g_abs_max[b];
-                    t.delta = terms[r].delta;
-                    queries[nq++] = {b, i0 + r, selector_score_error_bound(t), terms[r].z, terms[r].ok};
+                    t.delta = inv_sqrt_d * (1 + 0x1p-50) * logit_gamma * out.hnorm[i0 + r] * g_norm_max[b] +
+                              0x1p-50 * a_abs_max;
+                    queries[nq + r] = {b, i0 + r, selector_score_error_bound(t), z, ok};
                 }
+                K.weighted_sum_f32(weights, nr, out.gh[b].data(), Ng, Nv, S + static_cast<size_t>(nq) * Nv);
+                nq += nr;
             }
-            K.scores_f32(Q, nq, out.hf.data(), Nv, D, S, Nv);
             for (int qi = 0; qi < nq; ++qi) {
                 const Query& qr = queries[qi];
                 const float* s = S + static_cast<size_t>(qi) * Nv;
@@ -311,10 +337,7 @@ void selector_votes(const float* Hv, int Nv, int D, const float* visual_norm, co
             }
         }
     };
-    if (pool)
-        pool->parallel_for(n_blocks, blocks);
-    else
-        blocks(0, n_blocks, 0);
+    run(n_blocks, 1, blocks);
     for (int b = 0; b < 2; ++b)
         out.fallback_rows[b] = static_cast<int>(std::count(out.fallback[b].begin(), out.fallback[b].end(), 1));
 }
@@ -367,11 +390,13 @@ void selector_select(const Model& m, const float* Hv, int Nv, const float* Hl, i
     // Global context token over ALL pre-selection visual tokens (spec 9.5).
     std::vector<float>& mean = out.mean;
     mean.resize(D);
-    for (int d = 0; d < D; ++d) {
-        double acc = 0.0;
-        for (int j = 0; j < Nv; ++j) acc += Hv[static_cast<size_t>(j) * D + d];
-        mean[d] = static_cast<float>(acc / Nv);
+    std::vector<double>& acc = out.mean_acc;  // per column, summed over j in order; rows read contiguously
+    acc.assign(D, 0.0);
+    for (int j = 0; j < Nv; ++j) {
+        const float* row = Hv + static_cast<size_t>(j) * D;
+        for (int d = 0; d < D; ++d) acc[d] += row[d];
     }
+    for (int d = 0; d < D; ++d) mean[d] = static_cast<float>(acc[d] / Nv);
     out.ctx.resize(D);
     linear(mean.data(), 1, s.ctx_proj_w, &s.ctx_proj_b, out.ctx.data(), pool);
 }

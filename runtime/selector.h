@@ -2,9 +2,9 @@
 // Inference form: every visual token (row) votes for the visual token (column) its guided query matches best;
 // a token is kept when at least one row of either branch votes for it.
 //
-// Fused and certified (docs/selector-bound.md): both branches' logits (double), softmax weights, guided queries and
-// vote scores (f32 kernels, kernels/selector_kernels.h) are computed per block of rows in one pass, without storing
-// the N_v x N_v score matrix. A row's f32 vote is kept only when its top-two score margin exceeds twice a rigorous
+// Fused and certified (docs/selector-bound.md): each branch's guide-visual products P = G' H^T [N_g, N_v] once, then
+// per block of rows both branches' logits (double), softmax weights and vote scores s = E P (f32 kernels,
+// kernels/selector_kernels.h), without storing the N_v x N_v score matrix or forming the guided queries. A row's f32 vote is kept only when its top-two score margin exceeds twice a rigorous
 // bound on the f32 error plus the double reference's own error; otherwise that row is recomputed by the scalar double
 // reference. So the votes equal the double reference's on every input, for every ISA and thread count.
 #pragma once
@@ -34,15 +34,15 @@ struct SelectorVotes {
     std::vector<char> fallback[2];  // per row: 1 = not certified, recomputed by the double reference
     int fallback_rows[2] = {0, 0};
     struct Diagnostics {            // per branch, with keep_diagnostics (and a branch with guide rows)
-        std::vector<float> scores;  // [Nv, Nv] f32 scores s[i, j] = q_i . H_j (the certified units)
+        std::vector<float> scores;  // [Nv, Nv] f32 scores s[i, j] = sum_k E_ik (G'_k . H_j) (the certified units)
         std::vector<double> bound;  // [Nv] E32 + E64 + underflow terms: |s - exact| <= bound for every column
         std::vector<double> margin; // [Nv] f32 top-two margin
         std::vector<double> scale;  // [Nv] Z_i: exact s = Z_i * (q_i . (w_q * h_j)), q_i the softmax-weighted query
     } diag[2];
 
     // scratch, reused across calls
-    std::vector<double> hd, hnorm, gd[2], gnorm[2], gwnorm[2], work;
-    std::vector<float> hf, gq[2], fwork;
+    std::vector<double> hd, hnorm, gd[2], gnorm[2], gwnorm[2], gqnorm[2], gabs[2], work;
+    std::vector<float> hf, gq[2], gh[2], fwork;  // gh[b] = P_b = G'_b H^T [Ng, Nv]
 };
 
 // The fused certified votes. Hv: [Nv, D] visual tokens; visual_norm: [D] or null.
@@ -58,8 +58,7 @@ struct SelectorBoundTerms {
     int64_t D = 0, n_guide = 0;
     int64_t scores_depth = 0, weighted_sum_depth = 0;  // of the kernels that computed the row
     double hmax = 0;      // max_j ||H_j||_2 (f32 visual rows), rounded up
-    double q_norm = 0;    // A = ||q_i||_2 (the row's f32 query), rounded up
-    double r = 0;         // R = sum_k e_k ||g_k * w_q||_2
+    double r = 0;         // R = sum_k e_k ||g_k * w_q||_2, rounded up
     double g_norm_sum = 0;// sum_k ||G'_k||_2 (f32 weighted guide rows)
     double g_abs_max = 0; // max |g_k[d]| over the branch's guide rows
     double delta = 0;     // bound on the absolute error of the softmax arguments
@@ -76,6 +75,7 @@ struct SelectorResult {
     // scratch, reused across calls
     SelectorVotes votes;
     std::vector<float> lang_guide, mean;
+    std::vector<double> mean_acc;
     std::vector<char> voted_lang, voted_prop;
 };
 

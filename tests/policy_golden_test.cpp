@@ -188,8 +188,9 @@ Report run_case(const std::string& name, const std::string& gguf_override = "", 
         same(rep, "counts.prop_only", r.prop_only, meta["counts"]["prop_only"].get<int>());
         same(rep, "counts.both", r.both, meta["counts"]["both"].get<int>());
     }
-    std::printf("case %s (%s): %zu of %d visual tokens kept, %d encoder tokens\n", name.c_str(),
-                tp::isa_name(tp::active_isa()), r.kept.size(), r.n_visual_tokens, r.n_encoder_tokens);
+    std::printf("case %s (%s): %zu of %d visual tokens kept, %d encoder tokens, %d selector rows recomputed in double\n",
+                name.c_str(), tp::isa_name(tp::active_isa()), r.kept.size(), r.n_visual_tokens, r.n_encoder_tokens,
+                r.selector_fallback_rows);
     const int steps = reference_steps(dir, meta, rep);
     same(rep, "number of Euler steps (velocities)", static_cast<int>(r.velocities.size()), steps);
     if (!compare_floats) {

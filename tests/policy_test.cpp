@@ -239,6 +239,19 @@ TEST(BenchCli, ReportsStagesPerThreadCount) {
     EXPECT_NE(bad.err.find("--threads"), std::string::npos) << bad.err;
 }
 
+TEST(BenchCli, BenchSelectorTimesTheStageAlone) {
+    auto r = tp_test::run(tp_test::cli() + " bench-selector '" + fixture().gguf + "' --threads 2 --repeat 5 --warmup 1");
+    ASSERT_EQ(r.exit_code, 0) << r.err;
+    for (const char* s : {"visual tokens", "fallback rows", "selector_select", "selector_votes", "5 repetitions"})
+        EXPECT_NE(r.out.find(s), std::string::npos) << s << "\n" << r.out;
+    auto flower = tp_test::run(tp_test::cli() + " bench-selector '" + fixture().flower_gguf + "'");
+    EXPECT_EQ(flower.exit_code, 2);
+    EXPECT_NE(flower.err.find("FLOWER-mode"), std::string::npos) << flower.err;
+    auto bad = tp_test::run(tp_test::cli() + " bench-selector '" + fixture().gguf + "' --repeat 0");
+    EXPECT_EQ(bad.exit_code, 2);
+    EXPECT_NE(bad.err.find("--repeat"), std::string::npos) << bad.err;
+}
+
 TEST(BenchCli, ComparesWithThePyTorchReferenceInTheSameRun) {
     if (!tp_test::python_has("torch"))  // install-deps.sh installs python3-torch: under CI its absence fails
         TP_SKIP_TEST("bench --reference (PyTorch timing and action comparison)",

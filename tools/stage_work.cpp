@@ -63,7 +63,9 @@ StepWork step_work(const tp::Model& m, const tp::PolicyResult& r, int image_size
     const double D = c.text_d, Nv = r.n_visual_tokens;
     if (m.has_selector()) {
         const double Ng = static_cast<double>(r.token_ids.size() + r.proprio_ids.size());
-        w.selector.flop = 2 * Nv * Ng * D * 2 + 2 * 2 * Nv * Nv * D + 2 * D * D;
+        // logits (Nv x Ng x D), the guide-visual products P (Ng x Nv x D), the scores E P (Nv x Ng x Nv), the context
+        // projection (D x D)
+        w.selector.flop = 2 * Nv * Ng * D * 2 + 2 * Nv * Ng * Nv + 2 * D * D;
         MatrixBytes sb;
         sb.add(m.selector.ctx_proj_w);
         add_bytes(w.selector, sb);
