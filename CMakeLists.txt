@@ -118,7 +118,7 @@ tp_add_layer(formats   PACKAGES nlohmann_json::nlohmann_json)
 tp_add_layer(shield    PACKAGES nlohmann_json::nlohmann_json ccd)  # safety shield: scene, motion model, libccd checks
 tp_add_layer(kernels   PACKAGES Threads::Threads)
 # SUNDIALS: only runtime/samplers/sundials.cpp uses it (tests/sampler_test.cpp checks that no other file includes it).
-tp_add_layer(runtime   PACKAGES nlohmann_json::nlohmann_json Eigen3::Eigen SUNDIALS::arkode
+tp_add_layer(runtime   PACKAGES nlohmann_json::nlohmann_json SUNDIALS::arkode
                                 SUNDIALS::cvode SUNDIALS::nvecserial SUNDIALS::sunnonlinsolfixedpoint
                                 SUNDIALS::sunlinsoldense SUNDIALS::sunmatrixdense ccd)
 # tp_version() (runtime/capi.cpp) reports the project's version, the one the CMake package and thinkproprio.pc carry.
@@ -161,7 +161,8 @@ file(GLOB TP_TESTS CONFIGURE_DEPENDS tests/*_test.cpp)
 foreach(test_src ${TP_TESTS})
   get_filename_component(test_name ${test_src} NAME_WE)
   add_executable(${test_name} ${test_src} tests/test_util.cpp)
-  target_link_libraries(${test_name} PRIVATE tp_core GTest::gtest GTest::gtest_main)
+  # Eigen: the tests' independent double-precision products (kernels_test: matmul; selector_test: the votes).
+  target_link_libraries(${test_name} PRIVATE tp_core GTest::gtest GTest::gtest_main Eigen3::Eigen)
   target_compile_definitions(${test_name} PRIVATE
     TP_SOURCE_DIR="${CMAKE_SOURCE_DIR}"
     TP_BINARY_DIR="${CMAKE_BINARY_DIR}" TP_CLI="$<TARGET_FILE:thinkproprio>"

@@ -5,7 +5,7 @@ set -euo pipefail
 
 packages=(
   cmake g++ make pkg-config          # build
-  libeigen3-dev                      # Eigen: found and linked by CMake; no source includes it today
+  libeigen3-dev                      # Eigen: the tests' independent double-precision checks (kernels_test, selector_test)
   libopencv-dev                      # image decode / resize / overlays
   libsundials-dev                    # CVODE / ARKODE samplers for comparison
   libccd-dev                         # collision checks of predicted paths

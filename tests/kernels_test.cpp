@@ -1,6 +1,8 @@
 // Kernels: CPU features / ISA selection, and matmul for every weight type on every ISA this CPU runs, against the
 // scalar reference (f32 / f16 weights: error bound relative to sum |x||w| * K * eps; bf16 and int8 formats: bit for
-// bit), with and without pre-packed panels, plus bitwise determinism over thread counts.
+// bit), with and without pre-packed panels, plus bitwise determinism over thread counts; and against an independent
+// double-precision product (Eigen), within each compute format's own error bound, so a convention the driver and
+// matmul_ref might share (layout, bias, blocking) is checked by code that is not ours.
 #include <gtest/gtest.h>
 
 #include <array>
@@ -13,6 +15,8 @@
 #include <random>
 #include <string>
 #include <vector>
+
+#include <Eigen/Dense>
 
 #include "base/error.h"
 #include "kernels/kernels.h"
@@ -256,6 +260,72 @@ TEST(Matmul, AllTypesIsasAndShapesMatchReference) {
             }
         }
     }
+}
+
+// Every type and ISA, GEMV and GEMM paths, against Y = X W^T + b in double (Eigen; W the reference dequantisation).
+// Per element the allowed difference is the compute format's error (kernels/kernels.h) plus f32 summation:
+//  f32 / f16: gamma_{K+2} (sum_k |x_k w_k| + |b|);
+//  bf16: activations rounded to bf16 (relative 2^-8) then f32 sums: (2^-8 + gamma_{K+2}) (sum |x w|) + ...;
+//  q8_0 / q4_0: activations quantised per 32-block, |x - d q| <= d / 2 (d = max|x| / 127, kept in f32; 0.51 d covers
+//  the rounding of x / d), or <= d / 508 with residual activations (0.51 d / 254), then f32 sums of the blocks.
+TEST(Matmul, EveryTypeAndIsaMatchesAnEigenDoubleProduct) {
+    IsaGuard guard;
+    using MatD = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+    struct Shape {
+        int64_t M, N, K;
+    };
+    const Shape shapes[] = {{1, 37, 64}, {10, 64, 288}, {64, 70, 96}, {150, 33, 1024}};
+    const double u = std::numeric_limits<float>::epsilon() / 2;
+    tp::ThreadPool pool(2);
+    int checked = 0;
+    for (Isa isa : supported_isas()) {
+        tp::set_active_isa(isa);
+        for (GGMLType t : kTypes)
+            for (bool residual : {false, true}) {
+                if (residual && !is_block(t)) continue;
+                uint32_t seed = 500;
+                for (const Shape& s : shapes) {
+                    Problem p = make_problem(t, s.M, s.N, s.K, true, 0, 0, seed++);
+                    p.w.packed = tp::pack_weights(p.w.ref(), nullptr);
+                    tp::WeightRef w = p.w.packed_ref();
+                    w.residual_activations = residual;
+                    std::vector<float> y(size_t(p.M * p.N));
+                    tp::matmul(p.x.data(), p.M, p.K, w, p.bias.data(), y.data(), p.N, &pool);
+
+                    const MatD X = Eigen::Map<const Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>>(
+                                       p.x.data(), p.M, p.K).cast<double>();
+                    const MatD W = Eigen::Map<const Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>>(
+                                       p.w.deq.data(), p.N, p.K).cast<double>();
+                    const Eigen::RowVectorXd b = Eigen::Map<const Eigen::RowVectorXf>(p.bias.data(), p.N).cast<double>();
+                    const MatD Y = (X * W.transpose()).rowwise() + b;
+                    const MatD mag = (X.cwiseAbs() * W.cwiseAbs().transpose()).rowwise() + b.cwiseAbs();
+                    // Per element of X, the activation error the format allows (0 for f32 / f16).
+                    MatD dx = MatD::Zero(p.M, p.K);
+                    if (t == GGMLType::BF16) dx = X.cwiseAbs() * std::ldexp(1.0, -8);
+                    if (is_block(t))
+                        for (int64_t m = 0; m < p.M; ++m)
+                            for (int64_t k0 = 0; k0 < p.K; k0 += 32) {
+                                const double d = X.row(m).segment(k0, 32).cwiseAbs().maxCoeff() / 127.0;
+                                dx.row(m).segment(k0, 32).setConstant(0.51 * d / (residual ? 254.0 : 1.0));
+                            }
+                    const MatD act = dx * W.cwiseAbs().transpose();
+                    const double g = double(p.K + 2) * u / (1 - double(p.K + 2) * u);
+                    const std::string what = describe(isa, t, s.M, s.N, s.K, true) + (residual ? " residual" : "");
+                    int bad = 0;
+                    for (int64_t m = 0; m < p.M; ++m)
+                        for (int64_t n = 0; n < p.N; ++n) {
+                            const double tol = act(m, n) + g * (mag(m, n) + act(m, n)) + 1e-30;
+                            const double err = std::fabs(double(y[size_t(m * p.N + n)]) - Y(m, n));
+                            if (!(err <= tol) && bad++ < 5)
+                                ADD_FAILURE() << what << ": y[" << m << "," << n << "] = " << y[size_t(m * p.N + n)]
+                                              << ", Eigen double " << Y(m, n) << ", |diff| " << err << " > " << tol;
+                        }
+                    ++checked;
+                    if (HasFailure()) return;
+                }
+            }
+    }
+    std::printf("  %d (ISA, type, activation passes, shape) products checked against Eigen in double\n", checked);
 }
 
 // x = rows of the identity: every path must reproduce the reference dequantisation exactly (this checks the

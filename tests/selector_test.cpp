@@ -4,6 +4,8 @@
 //  - the votes equal the scalar double reference on random, rescaled, exact-tie and near-tie inputs, on every ISA,
 //    and 1 vs 2 threads give bitwise-identical scores and votes;
 //  - near-tie rows take the fallback, and there the f32 votes alone would have been wrong.
+//  - the double reference's votes against an independent double computation of spec 9.4 with Eigen (so the reference
+//    the f32 path is certified against is itself checked by code that is not ours).
 // The golden cases' exact kept sets are checked end to end by policy_golden_test.cpp.
 #include <gtest/gtest.h>
 
@@ -13,6 +15,8 @@
 #include <random>
 #include <string>
 #include <vector>
+
+#include <Eigen/Dense>
 
 #include "kernels/kernels.h"
 #include "kernels/selector_kernels.h"
@@ -286,6 +290,71 @@ TEST(SelectorVotes, EqualTheDoubleReference) {
                 const Case c = random_case(Nv, D, nl, Nv % 2 ? 15 : 0, seed++);
                 expect_votes_equal_reference(c, nullptr, "Nv=" + std::to_string(Nv) + " D=" + std::to_string(D));
             }
+}
+
+// Spec 9.4 in double with Eigen's matrix products and row-wise operations: h = rms(Hv) * w_v, p = softmax(h g^T / sqrt D),
+// q = rms(p g) * w_q, S = q h^T / sqrt D, z_i = argmax_j S_ij. Rows whose Eigen top-two margin is within a generous
+// double error (1e-9 of the row's largest |score|) are near ties, where two double computations may disagree; they are
+// counted, not compared.
+std::vector<int> eigen_votes(const Case& c, int b, int* near_ties) {
+    using MatD = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+    using MapF = Eigen::Map<const Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>>;
+    const int Nv = c.Nv, D = c.D, Ng = c.n[b];
+    auto rms = [D](const MatD& x, const std::vector<float>& w) {
+        const Eigen::ArrayXd inv = (x.rowwise().squaredNorm().array() / D + 1e-6).rsqrt();
+        MatD y = x.array().colwise() * inv;
+        if (!w.empty()) y = y.array().rowwise() * Eigen::Map<const Eigen::RowVectorXf>(w.data(), D).cast<double>().array();
+        return y;
+    };
+    const MatD h = rms(MapF(c.hv.data(), Nv, D).cast<double>(), c.w_visual);
+    const MatD g = MapF(c.guide[b].data(), Ng, D).cast<double>();
+    MatD logits = h * g.transpose() / std::sqrt(double(D));
+    const Eigen::VectorXd mx = logits.rowwise().maxCoeff();
+    const MatD e = (logits.colwise() - mx).array().exp();
+    const MatD p = e.array().colwise() / e.rowwise().sum().array();
+    const MatD q = rms(p * g, c.w_query[b]);
+    const MatD S = q * h.transpose() / std::sqrt(double(D));
+    std::vector<int> z(Nv);
+    *near_ties = 0;
+    for (int i = 0; i < Nv; ++i) {
+        int best = 0;
+        for (int j = 1; j < Nv; ++j)
+            if (S(i, j) > S(i, best)) best = j;
+        double second = -INFINITY;
+        for (int j = 0; j < Nv; ++j)
+            if (j != best) second = std::max(second, S(i, j));
+        const bool near_tie = Nv > 1 && S(i, best) - second <= 1e-9 * S.row(i).cwiseAbs().maxCoeff();
+        *near_ties += near_tie;
+        z[i] = near_tie ? -1 : best;  // -1: not compared
+    }
+    return z;
+}
+
+TEST(SelectorVotes, DoubleReferenceMatchesEigen) {
+    unsigned seed = 700;
+    int compared = 0, skipped = 0;
+    for (int Nv : {7, 34, 100})
+        for (int D : {33, 256, 1024})
+            for (bool weights : {true, false}) {
+                const Case c = random_case(Nv, D, 31, 15, seed++, 1.0f, weights);
+                std::vector<int> ref[2];
+                tp::selector_votes_ref(c.hv.data(), c.Nv, c.D, c.visual_norm(), c.branches, ref);
+                tp::SelectorVotes fused;
+                tp::selector_votes(c.hv.data(), c.Nv, c.D, c.visual_norm(), c.branches, fused, nullptr);
+                for (int b = 0; b < 2; ++b) {
+                    int near = 0;
+                    const std::vector<int> z = eigen_votes(c, b, &near);
+                    skipped += near;
+                    for (int i = 0; i < Nv; ++i) {
+                        if (z[i] < 0) continue;
+                        ++compared;
+                        EXPECT_EQ(ref[b][i], z[i]) << "Nv=" << Nv << " D=" << D << " branch " << b << " row " << i;
+                        EXPECT_EQ(fused.argmax[b][i], z[i]) << "fused, Nv=" << Nv << " D=" << D << " branch " << b;
+                    }
+                }
+            }
+    std::printf("  %d votes equal to Eigen's double computation, %d near ties not compared\n", compared, skipped);
+    EXPECT_GT(compared, 20 * skipped);
 }
 
 TEST(SelectorVotes, OneAndTwoThreadsBitwiseEqual) {
