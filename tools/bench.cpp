@@ -29,6 +29,7 @@
 #include "runtime/policy.h"
 #include "runtime/samplers/sampler.h"
 #include "tools/command.h"
+#include "tools/observation_args.h"
 #include "tools/sampler_cli.h"
 #include "tools/stage_work.h"
 
@@ -97,22 +98,14 @@ int bench_main(int argc, char** argv) {
     CLI::App app("Time the control step per stage for each thread count; optionally the PyTorch reference too.",
                  "thinkproprio bench");
     std::string model_path, threads_text = "1,2", static_path, gripper_path, reference, python = "/usr/bin/python3";
-    std::string instruction = "push the red block to the left";
-    std::string proprio_text = "0.02,-0.01,0.05,3.14,0.0,1.57,0.06,0.0,-0.48,0.0,-1.99,-0.02,1.5,0.79,1.0";
-    std::string sampler;
+    std::string instruction, proprio_text, sampler;
     int steps = 3, warmup = 1, image_size = 0;
     bool json = false;
-    const std::string demo = std::string(THINKPROPRIO_SOURCE_DIR) + "/tests/data/demo/";
-    static_path = demo + "static.png";
-    gripper_path = demo + "gripper.png";
     app.add_option("model", model_path, "model.gguf")->required()->check(CLI::ExistingFile);
     app.add_option("--threads", threads_text, "comma-separated thread counts (default 1,2)");
     app.add_option("--steps", steps, "timed steps per thread count (mean and min reported)")->check(CLI::Range(1, 1000));
     app.add_option("--warmup", warmup, "untimed steps first (page faults on the mapped weights)")->check(CLI::Range(0, 100));
-    app.add_option("--static", static_path, "static image (default: tests/data/demo/static.png)")->check(CLI::ExistingFile);
-    app.add_option("--gripper", gripper_path, "gripper image")->check(CLI::ExistingFile);
-    app.add_option("--instruction", instruction, "instruction");
-    app.add_option("--proprio", proprio_text, "robot state, comma-separated (FLOWER-mode models ignore it)");
+    tp_cli::add_bench_observation_options(app, static_path, gripper_path, instruction, proprio_text);
     app.add_option("--image-size", image_size, "bring images to this size (default: the model's)")->check(CLI::Range(16, 4096));
     app.add_option("--sampler", sampler, std::string("flow sampler (default: euler with the model's "
                    "num_sampling_steps): ") + tp::sampler_spec_help());

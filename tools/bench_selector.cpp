@@ -17,6 +17,7 @@
 #include "runtime/policy.h"
 #include "runtime/selector.h"
 #include "tools/command.h"
+#include "tools/observation_args.h"
 
 namespace {
 
@@ -52,21 +53,13 @@ Stats time_repeated(int repeat, F&& f) {
 int bench_selector_main(int argc, char** argv) {
     CLI::App app("Time the selector stage alone, repeated, on one observation's inputs (the bench's defaults).",
                  "thinkproprio bench-selector");
-    std::string model_path, static_path, gripper_path;
-    std::string instruction = "push the red block to the left";
-    std::string proprio_text = "0.02,-0.01,0.05,3.14,0.0,1.57,0.06,0.0,-0.48,0.0,-1.99,-0.02,1.5,0.79,1.0";
+    std::string model_path, static_path, gripper_path, instruction, proprio_text;
     int threads = 2, repeat = 2000, warmup = 50;
-    const std::string demo = std::string(THINKPROPRIO_SOURCE_DIR) + "/tests/data/demo/";
-    static_path = demo + "static.png";
-    gripper_path = demo + "gripper.png";
     app.add_option("model", model_path, "model.gguf (a ThinkProprio-mode model)")->required()->check(CLI::ExistingFile);
     app.add_option("--threads", threads, "threads (default 2)")->check(CLI::Range(1, 256));
     app.add_option("--repeat", repeat, "timed repetitions of each measurement (default 2000)")->check(CLI::Range(1, 10000000));
     app.add_option("--warmup", warmup, "untimed repetitions first (default 50)")->check(CLI::Range(0, 1000000));
-    app.add_option("--static", static_path, "static image (default: tests/data/demo/static.png)")->check(CLI::ExistingFile);
-    app.add_option("--gripper", gripper_path, "gripper image")->check(CLI::ExistingFile);
-    app.add_option("--instruction", instruction, "instruction");
-    app.add_option("--proprio", proprio_text, "robot state, comma-separated");
+    tp_cli::add_bench_observation_options(app, static_path, gripper_path, instruction, proprio_text);
     tp_cli::parse_or_exit(app, argc, argv);
 
     auto model = tp::Model::load(model_path);

@@ -20,6 +20,19 @@ void add_observation_options(CLI::App& app, ObservationArgs& args, bool required
         ->excludes(noise_opt);
 }
 
+void add_bench_observation_options(CLI::App& app, std::string& static_path, std::string& gripper_path,
+                                   std::string& instruction, std::string& proprio_text) {
+    const std::string demo = std::string(THINKPROPRIO_SOURCE_DIR) + "/tests/data/demo/";
+    static_path = demo + "static.png";
+    gripper_path = demo + "gripper.png";
+    instruction = "push the red block to the left";
+    proprio_text = "0.02,-0.01,0.05,3.14,0.0,1.57,0.06,0.0,-0.48,0.0,-1.99,-0.02,1.5,0.79,1.0";
+    app.add_option("--static", static_path, "static image (default: tests/data/demo/static.png)")->check(CLI::ExistingFile);
+    app.add_option("--gripper", gripper_path, "gripper image")->check(CLI::ExistingFile);
+    app.add_option("--instruction", instruction, "instruction");
+    app.add_option("--proprio", proprio_text, "robot state, comma-separated (FLOWER-mode models ignore it)");
+}
+
 std::vector<std::string> join_proprio_argument(int argc, char** argv) {
     std::vector<std::string> args(argv, argv + argc);
     for (size_t i = 1; i + 1 < args.size(); ++i)

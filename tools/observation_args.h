@@ -23,6 +23,11 @@ struct ObservationArgs {
 // itself, as its episode mode does without them).
 void add_observation_options(CLI::App& app, ObservationArgs& args, bool required = true);
 
+// The observation `bench` and `bench-selector` time unless told otherwise: the demo views (tests/data/demo), one
+// instruction and one robot state. Sets those defaults and adds --static, --gripper, --instruction, --proprio.
+void add_bench_observation_options(CLI::App& app, std::string& static_path, std::string& gripper_path,
+                                   std::string& instruction, std::string& proprio_text);
+
 // argv with "--proprio -0.5,0.1" rewritten to "--proprio=-0.5,0.1" (CLI11 would read "-0.5,0.1" as an option).
 std::vector<std::string> join_proprio_argument(int argc, char** argv);
 
