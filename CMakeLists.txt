@@ -118,7 +118,7 @@ tp_add_layer(formats   PACKAGES nlohmann_json::nlohmann_json)
 tp_add_layer(shield    PACKAGES nlohmann_json::nlohmann_json ccd)  # safety shield: scene, motion model, libccd checks
 tp_add_layer(kernels   PACKAGES Threads::Threads)
 # SUNDIALS: only runtime/samplers/sundials.cpp uses it (tests/sampler_test.cpp checks that no other file includes it).
-tp_add_layer(runtime   PACKAGES nlohmann_json::nlohmann_json SUNDIALS::arkode
+tp_add_layer(runtime   PACKAGES nlohmann_json::nlohmann_json Eigen3::Eigen SUNDIALS::arkode
                                 SUNDIALS::cvode SUNDIALS::nvecserial SUNDIALS::sunnonlinsolfixedpoint
                                 SUNDIALS::sunlinsoldense SUNDIALS::sunmatrixdense ccd)
 # tp_version() (runtime/capi.cpp) reports the project's version, the one the CMake package and thinkproprio.pc carry.
