@@ -36,7 +36,10 @@ void multi_head_attention(const float* q, const float* k, const float* v, int nq
             matmul(S, nq, nk, WeightRef{GGMLType::F32, vt, hd, nk}, nullptr, out + h * hd, W, nullptr);
         }
     };
-    if (pool)
+    // Heads are independent, so running them on one thread changes no bit; below about 2^18 multiply-adds (the
+    // DiT's 10-row self-attention: 16 heads x 2 x 10 x 10 x 64) a parallel region costs more than it saves.
+    const double macs = 2.0 * heads * static_cast<double>(nq) * nk * hd;
+    if (pool && macs >= double(1 << 18))
         pool->parallel_for(heads, task);
     else
         task(0, heads, 0);
