@@ -47,7 +47,9 @@ struct Arr {
 };
 
 // Decodes one array through decode_ndarray; returns the error text, "" on success.
-std::string decode_error(const Arr& a, tp_serve::NdArrayView* out = nullptr) {
+// A decoded view points into the unpacked message's zone, so a caller that reads *out passes `keep` to hold the
+// message (the zone) alive; without it the view would dangle once this returns (ASan caught that).
+std::string decode_error(const Arr& a, tp_serve::NdArrayView* out = nullptr, msgpack::object_handle* keep = nullptr) {
     msgpack::sbuffer buf;
     Packer pk(&buf);
     a.pack(pk);
@@ -55,6 +57,7 @@ std::string decode_error(const Arr& a, tp_serve::NdArrayView* out = nullptr) {
     try {
         tp_serve::NdArrayView v = tp_serve::decode_ndarray(oh.get(), "k");
         if (out) *out = v;
+        if (keep) *keep = std::move(oh);
         return "";
     } catch (const RequestError& e) {
         return e.what();
@@ -71,7 +74,8 @@ TEST(MsgpackNumpy, AcceptsOpenpiArraysWithBinOrStrKeys) {
     EXPECT_EQ(decode_error(a), "");
     a.bin_keys = false;
     tp_serve::NdArrayView v;
-    EXPECT_EQ(decode_error(a, &v), "");
+    msgpack::object_handle held;  // keeps the zone that v points into
+    EXPECT_EQ(decode_error(a, &v, &held), "");
     EXPECT_EQ(v.dtype, tp_serve::Dtype::F32);
     EXPECT_EQ(v.count(), 6);
     EXPECT_EQ(v.bytes, 24u);
@@ -147,7 +151,8 @@ TEST(MsgpackNumpy, FiniteChecksNameTheIndex) {
     Arr a;
     a.data = bytes_of(f);
     tp_serve::NdArrayView v;
-    ASSERT_EQ(decode_error(a, &v), "");
+    msgpack::object_handle held;  // keeps the zone that v points into
+    ASSERT_EQ(decode_error(a, &v, &held), "");
     try {
         tp_serve::finite_floats(v, "noise");
         FAIL() << "NaN accepted";
@@ -159,7 +164,7 @@ TEST(MsgpackNumpy, FiniteChecksNameTheIndex) {
     b.dtype = "<f8";
     b.shape = {2};
     b.data = bytes_of(d);
-    ASSERT_EQ(decode_error(b, &v), "");
+    ASSERT_EQ(decode_error(b, &v, &held), "");
     try {
         tp_serve::finite_doubles(v, "state");
         FAIL() << "Inf accepted";
@@ -172,7 +177,7 @@ TEST(MsgpackNumpy, FiniteChecksNameTheIndex) {
     Arr c;
     c.shape = {2};
     c.data = bytes_of(g);
-    ASSERT_EQ(decode_error(c, &v), "");
+    ASSERT_EQ(decode_error(c, &v, &held), "");
     EXPECT_EQ(tp_serve::finite_doubles(v, "x"), (std::vector<double>{1.25, -7.5}));
 }
 
