@@ -116,15 +116,20 @@ public:
     static const char* layout_name(GGMLType t);
 
 private:
-    friend std::unique_ptr<PackedWeights> pack_weights(const WeightRef& w, ThreadPool* pool);
+    friend void pack_weights_into(const WeightRef& w, std::unique_ptr<PackedWeights>& dst, ThreadPool* pool);
     PackedWeights() = default;
     GGMLType type_ = GGMLType::F32;
     int64_t rows_ = 0, cols_ = 0;
     uint8_t* data_ = nullptr;
     size_t bytes_ = 0, panel_bytes_ = 0;
+    size_t capacity_ = 0;  // bytes allocated at data_ (>= bytes_)
 };
 // Packs a row-major matrix (w.packed is ignored); null for types that are not pre-packed (F16). pool may be null.
 std::unique_ptr<PackedWeights> pack_weights(const WeightRef& w, ThreadPool* pool);
+// The same into *dst (created when null), reusing its memory when it is large enough: no allocation once grown, for
+// matrices packed again for every chunk (the action head's per-head cross-attention keys and values). Throws for
+// types that are not pre-packed (F16).
+void pack_weights_into(const WeightRef& w, std::unique_ptr<PackedWeights>& dst, ThreadPool* pool);
 
 // y[m*ldy + n] = sum_k x[m*ldx + k] * W[n, k] + (bias ? bias[n] : 0), for m < M, n < W.rows, in the compute format
 // of W's type (above). Weight types: F32, F16, BF16 (any K), Q8_0, Q4_0 (K a multiple of 32); others throw

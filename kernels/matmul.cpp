@@ -510,21 +510,36 @@ void matmul_multi(const float* x, int64_t M, int64_t ldx, const MatmulTarget* t,
 }
 
 std::unique_ptr<PackedWeights> pack_weights(const WeightRef& w, ThreadPool* pool) {
-    const ComputeFormat fmt = compute_format(w.type);
     if (w.type == GGMLType::F16) return nullptr;  // widened per call (f32 panels would double its memory)
+    std::unique_ptr<PackedWeights> out;
+    pack_weights_into(w, out, pool);
+    return out;
+}
+
+void pack_weights_into(const WeightRef& w, std::unique_ptr<PackedWeights>& out, ThreadPool* pool) {
+    const ComputeFormat fmt = compute_format(w.type);
+    if (w.type == GGMLType::F16) fail("pack_weights: f16 matrices are not pre-packed");
     const int64_t N = w.rows, K = w.cols;
     if (N <= 0 || K <= 0) fail("pack_weights: empty matrix ", N, " x ", K);
     if (!w.data) fail("pack_weights: null data");
     const size_t stride = ggml_row_size(w.type, K);
-    std::unique_ptr<PackedWeights> out(new PackedWeights());
+    if (!out) out.reset(new PackedWeights());
+    const int64_t np = ceil_div(N, kPanel);
+    const size_t panel_bytes = kern::panel_bytes(int(fmt), K);  // a multiple of 64
+    const size_t bytes = panel_bytes * size_t(np);
+    if (bytes > out->capacity_) {
+        std::free(out->data_);
+        out->data_ = nullptr;
+        out->capacity_ = out->bytes_ = 0;
+        out->data_ = kern::alloc_panels(bytes);
+        if (!out->data_) throw std::bad_alloc();
+        out->capacity_ = bytes;
+    }
     out->type_ = w.type;
     out->rows_ = N;
     out->cols_ = K;
-    out->panel_bytes_ = kern::panel_bytes(int(fmt), K);  // a multiple of 64
-    const int64_t np = ceil_div(N, kPanel);
-    out->bytes_ = out->panel_bytes_ * size_t(np);
-    out->data_ = kern::alloc_panels(out->bytes_);
-    if (!out->data_) throw std::bad_alloc();
+    out->panel_bytes_ = panel_bytes;
+    out->bytes_ = bytes;
 
     const IsaKernels& isa = kernels_for(active_isa());
     const FormatKernels& k = *isa.fmt[int(fmt)];
@@ -543,7 +558,6 @@ std::unique_ptr<PackedWeights> pack_weights(const WeightRef& w, ThreadPool* pool
                            zeros, k.kc);
         }
     });
-    return out;
 }
 
 }  // namespace tp

@@ -70,6 +70,24 @@ void layer_norm_rows_ref(const float* x, float* y, int64_t rows, int64_t dim, co
     }
 }
 
+void rms_norm_rows_ref(const float* x, float* y, int64_t rows, int64_t dim, const float* w, double eps) {
+    for (int64_t r = 0; r < rows; ++r) {
+        const float* xr = x + r * dim;
+        float* yr = y + r * dim;
+        double ss = 0.0;
+        for (int64_t i = 0; i < dim; ++i) ss += static_cast<double>(xr[i]) * xr[i];
+        const double inv = 1.0 / std::sqrt(ss / dim + eps);
+        for (int64_t i = 0; i < dim; ++i) yr[i] = static_cast<float>(xr[i] * inv * (w ? w[i] : 1.0f));
+    }
+}
+
+void silu_mul_ref(float* g, const float* u, int64_t n) {
+    for (int64_t i = 0; i < n; ++i) {
+        const float s = g[i] / (1.0f + std::exp(-g[i]));
+        g[i] = s * u[i];
+    }
+}
+
 void dwconv3x3_ref(const float* x, int H, int W, int C, const float* w, const float* b, float* y) {
     for (int h = 0; h < H; ++h) {
         for (int wx = 0; wx < W; ++wx) {
@@ -101,7 +119,8 @@ const kern::VecKernels& vec_kernels() {
 }  // namespace
 
 namespace kern {
-extern const VecKernels kVecScalar = {&softmax_ref, &gelu_erf_ref, &layer_norm_rows_ref, &dwconv3x3_ref};
+extern const VecKernels kVecScalar = {&softmax_ref,   &gelu_erf_ref,      &layer_norm_rows_ref,
+                                     &dwconv3x3_ref, &rms_norm_rows_ref, &silu_mul_ref};
 }
 
 void softmax_inplace(float* x, int64_t n) {
@@ -116,6 +135,12 @@ void layer_norm_rows(const float* x, float* y, int64_t rows, int64_t dim, const 
 }
 void dwconv3x3(const float* x, int H, int W, int C, const float* w, const float* b, float* y) {
     if (H > 0 && W > 0 && C > 0) vec_kernels().dwconv(x, H, W, C, w, b, y);
+}
+void rms_norm_rows(const float* x, float* y, int64_t rows, int64_t dim, const float* w, double eps) {
+    if (rows > 0 && dim > 0) vec_kernels().rms_norm(x, y, rows, dim, w, eps);
+}
+void silu_mul_inplace(float* g, const float* u, int64_t n) {
+    if (n > 0) vec_kernels().silu_mul(g, u, n);
 }
 
 }  // namespace tp

@@ -24,6 +24,17 @@ void layer_norm_rows(const float* x, float* y, int64_t rows, int64_t dim, const 
 void layer_norm_rows_ref(const float* x, float* y, int64_t rows, int64_t dim, const float* w, const float* b,
                          double eps);
 
+// y = x / sqrt(mean(x^2) + eps) * w per row of dim values (w may be null = 1), y may equal x: the sum of squares
+// in double, the scaling in double (x * inv * w), then rounded to f32. SIMD: the same per-element double
+// arithmetic, the sum in lane order (tests/kernels_test.cpp bounds the difference to the reference).
+void rms_norm_rows(const float* x, float* y, int64_t rows, int64_t dim, const float* w, double eps);
+void rms_norm_rows_ref(const float* x, float* y, int64_t rows, int64_t dim, const float* w, double eps);
+
+// SwiGLU's elementwise step, in place over n values: g = silu(g) * u = (g / (1 + exp(-g))) * u, rounded after the
+// division and after the product. SIMD: the exp of softmax_inplace (within 2 ulp of std::exp).
+void silu_mul_inplace(float* g, const float* u, int64_t n);
+void silu_mul_ref(float* g, const float* u, int64_t n);
+
 // Depthwise 3x3 convolution with zero padding over an H x W x C (channels last) image: w is [C, 3, 3] (PyTorch's
 // [C, 1, 3, 3]), y = b + sum over the in-range taps in (ky, kx) order. SIMD: fused multiply-adds, same tap order.
 void dwconv3x3(const float* x, int H, int W, int C, const float* w, const float* b, float* y);

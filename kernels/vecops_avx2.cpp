@@ -138,6 +138,42 @@ void layer_norm(const float* x, float* y, int64_t rows, int64_t dim, const float
     }
 }
 
+void rms_norm(const float* x, float* y, int64_t rows, int64_t dim, const float* w, double eps) {
+    for (int64_t r = 0; r < rows; ++r) {
+        const float* xr = x + r * dim;
+        float* yr = y + r * dim;
+        __m256d s0 = _mm256_setzero_pd(), s1 = _mm256_setzero_pd();
+        for (int64_t i = 0; i < dim; i += 8) {
+            const __m256 v = loadm(xr + i, dim - i);  // masked lanes read as 0
+            const __m256d v0 = _mm256_cvtps_pd(_mm256_castps256_ps128(v)), v1 = _mm256_cvtps_pd(_mm256_extractf128_ps(v, 1));
+            s0 = _mm256_fmadd_pd(v0, v0, s0);  // the square of a float is exact in double: fma = mul then add
+            s1 = _mm256_fmadd_pd(v1, v1, s1);
+        }
+        const double ss = hsum(_mm256_add_pd(s0, s1));
+        const __m256d inv = _mm256_set1_pd(1.0 / std::sqrt(ss / double(dim) + eps));
+        for (int64_t i = 0; i < dim; i += 8) {
+            const __m256 v = loadm(xr + i, dim - i);
+            __m256d o0 = _mm256_mul_pd(_mm256_cvtps_pd(_mm256_castps256_ps128(v)), inv);
+            __m256d o1 = _mm256_mul_pd(_mm256_cvtps_pd(_mm256_extractf128_ps(v, 1)), inv);
+            if (w) {
+                const __m256 wv = loadm(w + i, dim - i);
+                o0 = _mm256_mul_pd(o0, _mm256_cvtps_pd(_mm256_castps256_ps128(wv)));
+                o1 = _mm256_mul_pd(o1, _mm256_cvtps_pd(_mm256_extractf128_ps(wv, 1)));
+            }
+            storem(yr + i, dim - i, _mm256_insertf128_ps(_mm256_castps128_ps256(_mm256_cvtpd_ps(o0)), _mm256_cvtpd_ps(o1), 1));
+        }
+    }
+}
+
+void silu_mul(float* g, const float* u, int64_t n) {
+    const __m256 one = _mm256_set1_ps(1.0f);
+    for (int64_t i = 0; i < n; i += 8) {
+        const __m256 v = loadm(g + i, n - i);
+        const __m256 s = _mm256_div_ps(v, _mm256_add_ps(one, exp_ps(_mm256_sub_ps(_mm256_setzero_ps(), v))));
+        storem(g + i, n - i, _mm256_mul_ps(s, loadm(u + i, n - i)));
+    }
+}
+
 constexpr int kMaxDwChannels = 4096;
 
 void dwconv(const float* x, int H, int W, int C, const float* w, const float* b, float* y) {
@@ -170,7 +206,7 @@ void dwconv(const float* x, int H, int W, int C, const float* w, const float* b,
 
 }  // namespace
 
-extern const VecKernels kVecAvx2 = {&softmax, &gelu, &layer_norm, &dwconv};
+extern const VecKernels kVecAvx2 = {&softmax, &gelu, &layer_norm, &dwconv, &rms_norm, &silu_mul};
 
 }  // namespace kern
 }  // namespace tp

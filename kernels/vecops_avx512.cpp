@@ -130,6 +130,44 @@ void layer_norm(const float* x, float* y, int64_t rows, int64_t dim, const float
     }
 }
 
+void rms_norm(const float* x, float* y, int64_t rows, int64_t dim, const float* w, double eps) {
+    for (int64_t r = 0; r < rows; ++r) {
+        const float* xr = x + r * dim;
+        float* yr = y + r * dim;
+        __m512d s0 = _mm512_setzero_pd(), s1 = _mm512_setzero_pd();
+        for (int64_t i = 0; i < dim; i += 16) {
+            const __m512 v = _mm512_maskz_loadu_ps(tail_mask(dim - i), xr + i);  // masked lanes read as 0
+            const __m512d v0 = lo_pd(v), v1 = hi_pd(v);
+            s0 = _mm512_fmadd_pd(v0, v0, s0);  // the square of a float is exact in double: fma = mul then add
+            s1 = _mm512_fmadd_pd(v1, v1, s1);
+        }
+        const double ss = _mm512_reduce_add_pd(_mm512_add_pd(s0, s1));
+        const __m512d inv = _mm512_set1_pd(1.0 / std::sqrt(ss / double(dim) + eps));
+        for (int64_t i = 0; i < dim; i += 16) {
+            const __mmask16 m = tail_mask(dim - i);
+            const __m512 v = _mm512_maskz_loadu_ps(m, xr + i);
+            __m512d o0 = _mm512_mul_pd(lo_pd(v), inv), o1 = _mm512_mul_pd(hi_pd(v), inv);
+            if (w) {
+                const __m512 wv = _mm512_maskz_loadu_ps(m, w + i);
+                o0 = _mm512_mul_pd(o0, lo_pd(wv));
+                o1 = _mm512_mul_pd(o1, hi_pd(wv));
+            }
+            const __m512 o = _mm512_insertf32x8(_mm512_castps256_ps512(_mm512_cvtpd_ps(o0)), _mm512_cvtpd_ps(o1), 1);
+            _mm512_mask_storeu_ps(yr + i, m, o);
+        }
+    }
+}
+
+void silu_mul(float* g, const float* u, int64_t n) {
+    const __m512 one = _mm512_set1_ps(1.0f);
+    for (int64_t i = 0; i < n; i += 16) {
+        const __mmask16 m = tail_mask(n - i);
+        const __m512 v = _mm512_maskz_loadu_ps(m, g + i);
+        const __m512 s = _mm512_div_ps(v, _mm512_add_ps(one, exp_ps(_mm512_sub_ps(_mm512_setzero_ps(), v))));
+        _mm512_mask_storeu_ps(g + i, m, _mm512_mul_ps(s, _mm512_maskz_loadu_ps(m, u + i)));
+    }
+}
+
 constexpr int kMaxDwChannels = 4096;
 
 void dwconv(const float* x, int H, int W, int C, const float* w, const float* b, float* y) {
@@ -165,7 +203,7 @@ void dwconv(const float* x, int H, int W, int C, const float* w, const float* b,
 
 }  // namespace
 
-extern const VecKernels kVecAvx512 = {&softmax, &gelu, &layer_norm, &dwconv};
+extern const VecKernels kVecAvx512 = {&softmax, &gelu, &layer_norm, &dwconv, &rms_norm, &silu_mul};
 
 }  // namespace kern
 }  // namespace tp

@@ -12,6 +12,8 @@ struct VecKernels {
     void (*layer_norm)(const float* x, float* y, int64_t rows, int64_t dim, const float* w, const float* b,
                        double eps);
     void (*dwconv)(const float* x, int H, int W, int C, const float* w, const float* b, float* y);
+    void (*rms_norm)(const float* x, float* y, int64_t rows, int64_t dim, const float* w, double eps);
+    void (*silu_mul)(float* g, const float* u, int64_t n);
 };
 
 extern const VecKernels kVecScalar;

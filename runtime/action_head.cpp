@@ -4,6 +4,7 @@
 #include <cstring>
 
 #include "base/error.h"
+#include "kernels/vecops.h"
 #include "runtime/encoder.h"
 
 namespace tp {
@@ -118,6 +119,16 @@ void action_context(const Model& m, const float* features, int N, ActionContext&
                     c.eps_rms);
         linear(ctx.context.data(), N, k.ca_v, nullptr, ctx.vals[b].data(), pool);
     }
+    ctx.head_kv.resize(static_cast<size_t>(c.dit_layers) * heads);
+    ctx.gather.resize(pool ? pool->size() : 1);
+    auto pack_blocks = [&](int64_t b0, int64_t b1, int slot) {
+        for (int64_t b = b0; b < b1; ++b)
+            pack_head_kv(ctx.keys[b].data(), ctx.vals[b].data(), N, heads, hd, &ctx.head_kv[b * heads], ctx.gather[slot]);
+    };
+    if (pool)
+        pool->parallel_for(c.dit_layers, pack_blocks);
+    else
+        pack_blocks(0, c.dit_layers, 0);
 }
 
 void flow_velocity(const Model& m, const ActionContext& ctx, const TimeConditioning& tc, const float* z, float* v,
@@ -192,8 +203,8 @@ void flow_velocity(const Model& m, const ActionContext& ctx, const TimeCondition
         linear(s.normed.data(), T, k.ca_q, nullptr, s.queries.data(), pool);
         rms_norm_to(s.queries.data(), s.queries.data(), head_rows, hd, k.ca_q_norm.f32(), c.eps_rms);
         for (size_t i = 0; i < TA; ++i) s.queries[i] *= scale;
-        multi_head_attention(s.queries.data(), ctx.keys[b].data(), ctx.vals[b].data(), T, ctx.n_tokens, heads, hd,
-                             false, s.attn_out.data(), s.attn_workspace, pool);
+        multi_head_attention_packed(s.queries.data(), T, &ctx.head_kv[static_cast<size_t>(b) * heads], ctx.n_tokens,
+                                    heads, hd, s.attn_out.data(), s.attn_workspace, pool);
         linear(s.attn_out.data(), T, k.ca_out, nullptr, s.branch.data(), pool);
         add_inplace(s.x.data(), s.branch.data(), static_cast<int64_t>(TA));
 
@@ -206,8 +217,7 @@ void flow_velocity(const Model& m, const ActionContext& ctx, const TimeCondition
         const MatmulTarget mlp_in[2] = {{k.ffn_gate.matrix(), nullptr, s.gate.data(), H},
                                         {k.ffn_up.matrix(), nullptr, s.up.data(), H}};
         matmul_multi(s.normed.data(), T, A, mlp_in, 2, pool);
-        silu(s.gate.data(), static_cast<int64_t>(T) * H);
-        for (size_t i = 0; i < s.gate.size(); ++i) s.gate[i] *= s.up[i];
+        silu_mul_inplace(s.gate.data(), s.up.data(), static_cast<int64_t>(T) * H);
         linear(s.gate.data(), T, k.ffn_down, nullptr, s.branch.data(), pool);
         for (int t = 0; t < T; ++t)
             for (int i = 0; i < A; ++i) s.x[t * A + i] += gate_mlp[i] * s.branch[t * A + i];

@@ -7,6 +7,7 @@
 #include <vector>
 
 #include "kernels/kernels.h"
+#include "runtime/encoder.h"
 #include "runtime/model.h"
 
 namespace tp {
@@ -30,7 +31,11 @@ struct ActionContext {
     int n_tokens = 0;
     std::vector<float> context;                 // cond_linear(RmsNorm(features)) [N, A]
     std::vector<std::vector<float>> keys, vals; // per block: RmsNorm_k(k_proj(context)) and v_proj(context) [N, A]
+    // The same keys / values per block and head in matmul's panels [layers * heads] (runtime/encoder.h): every Euler
+    // step's cross-attention reads them as they are, instead of gathering and packing each head's slices again.
+    std::vector<PackedHeadKV> head_kv;
     std::vector<float> normed;                  // scratch: RmsNorm(features)
+    std::vector<std::vector<float>> gather;     // scratch per worker: a head's slices before packing
 };
 
 void action_context(const Model& m, const float* features, int N, ActionContext& ctx, ThreadPool* pool);

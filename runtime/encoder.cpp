@@ -8,6 +8,42 @@
 
 namespace tp {
 
+namespace {
+
+// One head: S = q_h K_h^T, a (causal) softmax per row, out_h = S V_h (rows of ldo floats). S: nq x nk scratch.
+void attend_head(const float* qh, int nq, int nk, int hd, const WeightRef& keys, const WeightRef& values_t,
+                 bool causal, float* S, float* out_h, int ldo) {
+    matmul(qh, nq, hd, keys, nullptr, S, nk, nullptr);
+    for (int i = 0; i < nq; ++i) {
+        float* row = S + static_cast<size_t>(i) * nk;
+        const int visible = causal ? std::min(nk, i + 1) : nk;
+        softmax_row(row, visible);
+        for (int j = visible; j < nk; ++j) row[j] = 0.0f;  // masked keys get exactly zero weight
+    }
+    matmul(S, nq, nk, values_t, nullptr, out_h, ldo, nullptr);
+}
+
+void gather_head_q(const float* q, int nq, int W, int h, int hd, float* qh) {
+    for (int i = 0; i < nq; ++i)
+        std::memcpy(qh + static_cast<size_t>(i) * hd, q + static_cast<size_t>(i) * W + h * hd, sizeof(float) * hd);
+}
+
+// Gathers head h's keys [nk, hd] and values transposed [hd, nk] contiguous.
+void gather_head_kv(const float* k, const float* v, int nk, int W, int h, int hd, float* kh, float* vt) {
+    for (int j = 0; j < nk; ++j) {
+        std::memcpy(kh + static_cast<size_t>(j) * hd, k + static_cast<size_t>(j) * W + h * hd, sizeof(float) * hd);
+        for (int d = 0; d < hd; ++d) vt[static_cast<size_t>(d) * nk + j] = v[static_cast<size_t>(j) * W + h * hd + d];
+    }
+}
+
+// Heads are independent, so running them on one thread changes no bit; below about 2^18 multiply-adds (the DiT's
+// 10-row self-attention: 16 heads x 2 x 10 x 10 x 64) a parallel region costs more than it saves.
+bool attention_in_parallel(ThreadPool* pool, int heads, int nq, int nk, int hd) {
+    return pool && 2.0 * heads * static_cast<double>(nq) * nk * hd >= double(1 << 18);
+}
+
+}  // namespace
+
 void multi_head_attention(const float* q, const float* k, const float* v, int nq, int nk, int heads, int hd,
                           bool causal, float* out, std::vector<float>& workspace, ThreadPool* pool) {
     const int W = heads * hd;
@@ -21,25 +57,51 @@ void multi_head_attention(const float* q, const float* k, const float* v, int nq
         float* kh = qh + static_cast<size_t>(nq) * hd;
         float* vt = kh + static_cast<size_t>(nk) * hd;
         for (int64_t h = begin; h < end; ++h) {
-            for (int i = 0; i < nq; ++i) std::memcpy(qh + static_cast<size_t>(i) * hd, q + static_cast<size_t>(i) * W + h * hd, sizeof(float) * hd);
-            for (int j = 0; j < nk; ++j) {
-                std::memcpy(kh + static_cast<size_t>(j) * hd, k + static_cast<size_t>(j) * W + h * hd, sizeof(float) * hd);
-                for (int d = 0; d < hd; ++d) vt[static_cast<size_t>(d) * nk + j] = v[static_cast<size_t>(j) * W + h * hd + d];
-            }
-            matmul(qh, nq, hd, WeightRef{GGMLType::F32, kh, nk, hd}, nullptr, S, nk, nullptr);
-            for (int i = 0; i < nq; ++i) {
-                float* row = S + static_cast<size_t>(i) * nk;
-                const int visible = causal ? std::min(nk, i + 1) : nk;
-                softmax_row(row, visible);
-                for (int j = visible; j < nk; ++j) row[j] = 0.0f;  // masked keys get exactly zero weight
-            }
-            matmul(S, nq, nk, WeightRef{GGMLType::F32, vt, hd, nk}, nullptr, out + h * hd, W, nullptr);
+            gather_head_q(q, nq, W, int(h), hd, qh);
+            gather_head_kv(k, v, nk, W, int(h), hd, kh, vt);
+            attend_head(qh, nq, nk, hd, WeightRef{GGMLType::F32, kh, nk, hd}, WeightRef{GGMLType::F32, vt, hd, nk},
+                        causal, S, out + h * hd, W);
         }
     };
-    // Heads are independent, so running them on one thread changes no bit; below about 2^18 multiply-adds (the
-    // DiT's 10-row self-attention: 16 heads x 2 x 10 x 10 x 64) a parallel region costs more than it saves.
-    const double macs = 2.0 * heads * static_cast<double>(nq) * nk * hd;
-    if (pool && macs >= double(1 << 18))
+    if (attention_in_parallel(pool, heads, nq, nk, hd))
+        pool->parallel_for(heads, task);
+    else
+        task(0, heads, 0);
+}
+
+void pack_head_kv(const float* k, const float* v, int nk, int heads, int hd, PackedHeadKV* kv,
+                  std::vector<float>& gather) {
+    const int W = heads * hd;
+    gather.resize(2 * static_cast<size_t>(nk) * hd);
+    float* kh = gather.data();
+    float* vt = kh + static_cast<size_t>(nk) * hd;
+    for (int h = 0; h < heads; ++h) {
+        gather_head_kv(k, v, nk, W, h, hd, kh, vt);
+        pack_weights_into(WeightRef{GGMLType::F32, kh, nk, hd}, kv[h].keys, nullptr);
+        pack_weights_into(WeightRef{GGMLType::F32, vt, hd, nk}, kv[h].values_t, nullptr);
+    }
+}
+
+void multi_head_attention_packed(const float* q, int nq, const PackedHeadKV* kv, int nk, int heads, int hd, float* out,
+                                 std::vector<float>& workspace, ThreadPool* pool) {
+    const int W = heads * hd;
+    const int n_workers = pool ? pool->size() : 1;
+    const size_t per_worker = static_cast<size_t>(nq) * nk + static_cast<size_t>(nq) * hd;
+    workspace.resize(static_cast<size_t>(n_workers) * per_worker);
+    auto task = [&](int64_t begin, int64_t end, int worker) {
+        float* S = &workspace[static_cast<size_t>(worker) * per_worker];
+        float* qh = S + static_cast<size_t>(nq) * nk;
+        for (int64_t h = begin; h < end; ++h) {
+            const PackedWeights* K = kv[h].keys.get();
+            const PackedWeights* Vt = kv[h].values_t.get();
+            if (!K || !Vt || K->rows() != nk || K->cols() != hd || Vt->rows() != hd || Vt->cols() != nk)
+                fail("attention: head ", h, "'s packed keys / values do not match ", nk, " keys of ", hd);
+            gather_head_q(q, nq, W, int(h), hd, qh);
+            attend_head(qh, nq, nk, hd, WeightRef{GGMLType::F32, nullptr, nk, hd, K},
+                        WeightRef{GGMLType::F32, nullptr, hd, nk, Vt}, false, S, out + h * hd, W);
+        }
+    };
+    if (attention_in_parallel(pool, heads, nq, nk, hd))
         pool->parallel_for(heads, task);
     else
         task(0, heads, 0);

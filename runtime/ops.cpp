@@ -62,14 +62,7 @@ void layer_norm(float* x, int64_t rows, int64_t dim, const float* w, const float
 }
 
 void rms_norm_to(const float* x, float* y, int64_t rows, int64_t dim, const float* w, double eps) {
-    for (int64_t r = 0; r < rows; ++r) {
-        const float* xr = x + r * dim;
-        float* yr = y + r * dim;
-        double ss = 0.0;
-        for (int64_t i = 0; i < dim; ++i) ss += static_cast<double>(xr[i]) * xr[i];
-        const double inv = 1.0 / std::sqrt(ss / dim + eps);
-        for (int64_t i = 0; i < dim; ++i) yr[i] = static_cast<float>(xr[i] * inv * (w ? w[i] : 1.0f));
-    }
+    rms_norm_rows(x, y, rows, dim, w, eps);
 }
 
 void layer_norm0(float* x, int64_t dim, double eps) { layer_norm_to(x, x, 1, dim, nullptr, nullptr, eps); }

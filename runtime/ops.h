@@ -39,7 +39,7 @@ void linear(const float* x, int64_t M, const Tensor& W, const Tensor* bias, floa
 
 void layer_norm(float* x, int64_t rows, int64_t dim, const float* w, const float* b, double eps);
 void layer_norm_to(const float* x, float* y, int64_t rows, int64_t dim, const float* w, const float* b, double eps);
-// y = x / sqrt(mean(x^2) + eps) * w (w may be null = 1).
+// y = x / sqrt(mean(x^2) + eps) * w (w may be null = 1): kernels/vecops.h rms_norm_rows.
 void rms_norm_to(const float* x, float* y, int64_t rows, int64_t dim, const float* w, double eps);
 // FLOWER's stateless_norm: (v - mean) / sqrt(var_biased + eps), no affine.
 void layer_norm0(float* x, int64_t dim, double eps);

@@ -806,6 +806,65 @@ TEST(VecOps, LayerNormMatchesReferenceOnEveryIsa) {
     }
 }
 
+TEST(VecOps, RmsNormMatchesReferenceOnEveryIsa) {
+    IsaGuard guard;
+    std::mt19937 rng(24);
+    for (int64_t dim : {int64_t(1), int64_t(7), int64_t(16), int64_t(33), int64_t(64), int64_t(1030)}) {
+        const int64_t rows = 5;
+        std::vector<float> x = randv(size_t(rows * dim), rng, 3.0f), w = randv(size_t(dim), rng);
+        for (bool weighted : {false, true}) {
+            std::vector<float> ref(x.size());
+            tp::rms_norm_rows_ref(x.data(), ref.data(), rows, dim, weighted ? w.data() : nullptr, 1e-6);
+            for (int64_t r = 0; r < rows; ++r) {  // the reference is the RMS norm, computed independently in double
+                double ss = 0;
+                for (int64_t i = 0; i < dim; ++i) ss += double(x[size_t(r * dim + i)]) * x[size_t(r * dim + i)];
+                const double inv = 1.0 / std::sqrt(ss / double(dim) + 1e-6);
+                for (int64_t i = 0; i < dim; ++i) {
+                    const double want = x[size_t(r * dim + i)] * inv * (weighted ? w[size_t(i)] : 1.0f);
+                    ASSERT_NEAR(ref[size_t(r * dim + i)], want, 6e-8 * std::fabs(want) + 1e-30);
+                }
+            }
+            for (Isa isa : supported_isas()) {
+                tp::set_active_isa(isa);
+                std::vector<float> y = x;  // in place
+                tp::rms_norm_rows(y.data(), y.data(), rows, dim, weighted ? w.data() : nullptr, 1e-6);
+                for (size_t i = 0; i < y.size(); ++i)  // double statistics: at most one f32 rounding apart
+                    ASSERT_NEAR(y[i], ref[i], 1.2e-7 * std::fabs(ref[i]) + 1e-30)
+                        << tp::isa_name(isa) << " dim=" << dim << " i=" << i;
+                std::vector<float> y2(x.size());
+                tp::rms_norm_rows(x.data(), y2.data(), rows, dim, weighted ? w.data() : nullptr, 1e-6);
+                EXPECT_EQ(0, std::memcmp(y.data(), y2.data(), y.size() * 4)) << "in place differs, or not deterministic";
+            }
+        }
+    }
+}
+
+TEST(VecOps, SiluMulMatchesReferenceOnEveryIsa) {
+    IsaGuard guard;
+    std::vector<float> g, u;
+    std::mt19937 rng(25);
+    for (float v = -95.0f; v <= 95.0f; v += 0.0173f) g.push_back(v);
+    for (float v : {0.0f, -0.0f, 1e-30f, -1e-30f, 88.0f, -88.0f, 1e30f}) g.push_back(v);
+    u = randv(g.size(), rng, 2.0f);
+    std::vector<float> ref = g;
+    tp::silu_mul_ref(ref.data(), u.data(), int64_t(ref.size()));
+    for (size_t i = 0; i < g.size(); ++i)  // the reference is x sigmoid(x) u
+        ASSERT_NEAR(ref[i], double(g[i]) / (1.0 + std::exp(-double(g[i]))) * u[i], 2.5e-7 * std::fabs(ref[i]) + 1e-30)
+            << g[i];
+    for (Isa isa : supported_isas()) {
+        tp::set_active_isa(isa);
+        for (int64_t n : {int64_t(1), int64_t(5), int64_t(16), int64_t(23), int64_t(g.size())}) {
+            std::vector<float> y(g.begin(), g.begin() + n);
+            tp::silu_mul_inplace(y.data(), u.data(), n);
+            // exp within 2 ulp, then a division and a product: a few ulp apart (below -87.3 the SIMD exp saturates
+            // where std::exp overflows: -3.9e-37 instead of -0)
+            for (int64_t i = 0; i < n; ++i)
+                ASSERT_NEAR(y[size_t(i)], ref[size_t(i)], 6e-7 * std::fabs(ref[size_t(i)]) + 1e-30)
+                    << tp::isa_name(isa) << " g=" << g[size_t(i)];
+        }
+    }
+}
+
 TEST(VecOps, DepthwiseConvMatchesReferenceOnEveryIsa) {
     IsaGuard guard;
     std::mt19937 rng(23);

@@ -252,6 +252,20 @@ TEST(BenchCli, BenchSelectorTimesTheStageAlone) {
     EXPECT_NE(bad.err.find("--repeat"), std::string::npos) << bad.err;
 }
 
+TEST(BenchCli, BenchActionTimesTheActionHeadAlone) {
+    auto r = tp_test::run(tp_test::cli() + " bench-action '" + fixture().gguf + "' --threads 2 --repeat 3 --warmup 1");
+    ASSERT_EQ(r.exit_code, 0) << r.err;
+    for (const char* s : {"context tokens", "velocity evaluations", "MB per velocity evaluation", "action_context",
+                          "sampler (all velocity evaluations)", "3 repetitions"})
+        EXPECT_NE(r.out.find(s), std::string::npos) << s << "\n" << r.out;
+    EXPECT_EQ(r.out.find("read peak"), std::string::npos) << "the read peak is measured only with --peak";
+    auto flower = tp_test::run(tp_test::cli() + " bench-action '" + fixture().flower_gguf + "' --repeat 2 --warmup 0");
+    EXPECT_EQ(flower.exit_code, 0) << flower.err;
+    auto bad = tp_test::run(tp_test::cli() + " bench-action '" + fixture().gguf + "' --threads 0");
+    EXPECT_EQ(bad.exit_code, 2);
+    EXPECT_NE(bad.err.find("--threads"), std::string::npos) << bad.err;
+}
+
 TEST(BenchCli, ComparesWithThePyTorchReferenceInTheSameRun) {
     if (!tp_test::python_has("torch"))  // install-deps.sh installs python3-torch: under CI its absence fails
         TP_SKIP_TEST("bench --reference (PyTorch timing and action comparison)",
