@@ -7,6 +7,7 @@
 // for A/B comparisons of kernel changes, whose few-ms differences drown in a whole chunk's variance.
 #include <algorithm>
 #include <chrono>
+#include <ctime>
 #include <cstdio>
 #include <cstring>
 #include <string>
@@ -41,16 +42,30 @@ Stats stats_of(std::vector<double> v) {
     return s;
 }
 
+double process_cpu_ms() {
+    timespec ts{};
+    clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &ts);
+    return ts.tv_sec * 1e3 + ts.tv_nsec * 1e-6;
+}
+
+// Wall time, and the process's CPU time (all threads; on a loaded machine it excludes waiting for a core).
+struct Timed {
+    Stats wall, cpu;
+};
+
 template <class F>
-Stats time_repeated(int repeat, F&& f) {
-    std::vector<double> ms;
+Timed time_repeated(int repeat, F&& f) {
+    std::vector<double> ms, cpu;
     ms.reserve(repeat);
+    cpu.reserve(repeat);
     for (int i = 0; i < repeat; ++i) {
+        const double c0 = process_cpu_ms();
         const auto t0 = Clock::now();
         f();
         ms.push_back(std::chrono::duration<double, std::milli>(Clock::now() - t0).count());
+        cpu.push_back(process_cpu_ms() - c0);
     }
-    return stats_of(ms);
+    return {stats_of(ms), stats_of(cpu)};
 }
 
 int bench_action_main(int argc, char** argv) {
@@ -89,8 +104,8 @@ int bench_action_main(int argc, char** argv) {
         context();
         sample();
     }
-    const Stats ctx = time_repeated(repeat, context);
-    const Stats smp = time_repeated(repeat, sample);
+    const Timed ctx = time_repeated(repeat, context);
+    const Timed smp = time_repeated(repeat, sample);
     if (std::memcmp(r.actions.data(), first_actions.data(), sizeof(float) * first_actions.size()) != 0) {
         std::fprintf(stderr, "%s: the repeated action head gave different actions than the policy step\n",
                      app.get_name().c_str());
@@ -105,11 +120,12 @@ int bench_action_main(int argc, char** argv) {
     std::printf("weights streamed: %.1f MB once (context K / V), %.1f MB per velocity evaluation\n", once_mb, step_mb);
     double read_gbs = 0;
     if (peak) read_gbs = tp::peak_read_bandwidth(*pool).per_second * 1e-9;
-    std::printf("%d repetitions after %d warm-up (ms)        median      min     mean   GB/s (median)%s\n", repeat,
-                warmup, read_gbs > 0 ? "  of read peak" : "");
-    auto row = [&](const char* name, const Stats& s, double mb) {
+    std::printf("%d repetitions after %d warm-up (ms)        median      min     mean   cpu (median)   GB/s (median)%s\n",
+                repeat, warmup, read_gbs > 0 ? "  of read peak" : "");
+    auto row = [&](const char* name, const Timed& t, double mb) {
+        const Stats& s = t.wall;
         const double gbs = mb / s.median;  // MB per ms = GB/s
-        std::printf("  %-38s %8.2f %8.2f %8.2f %8.1f", name, s.median, s.min, s.mean, gbs);
+        std::printf("  %-38s %8.2f %8.2f %8.2f %10.2f %12.1f", name, s.median, s.min, s.mean, t.cpu.median, gbs);
         if (read_gbs > 0) std::printf("   %5.1f %%", 100.0 * gbs / read_gbs);
         std::printf("\n");
     };
