@@ -423,16 +423,19 @@ void matmul(const float* x, int64_t M, int64_t ldx, const WeightRef& W, const fl
     }
 
     // GEMM: a grid of nch x mch tiles (in 16-column panels x MR row blocks), chosen to minimise the largest task's
-    // cost (its multiply-adds plus the weight reading / packing every task does for its columns).
+    // cost: its multiply-adds, preparing its rows' activations (every task prepares the rows it covers, so a split
+    // of the columns prepares each row once per column part), and reading its columns' weights (packing them,
+    // unless pre-packed).
     int nch = 1, mch = 1;
     if (T > 1) {
         double best = -1;
-        const double pack_rows = 8.0;  // packing one weight element costs about as much as 8 rows of FMAs
+        const double pack_rows = W.packed ? 2.0 : 8.0;  // per weight element, in rows of multiply-adds
+        const double prep_cols = 8.0;                    // per activation element, in columns of multiply-adds
         for (int a = 1; a <= T && a <= panels; ++a)
             for (int b = 1; a * b <= T && b <= mblocks; ++b) {
                 const double cols = double(ceil_div(panels, a)) * kPanel;
                 const double rows = double(ceil_div(mblocks, b)) * k.mr;
-                const double cost = cols * (rows + pack_rows);
+                const double cost = cols * (rows + pack_rows) + rows * prep_cols;
                 if (best < 0 || cost < best * 0.999) {
                     best = cost;
                     nch = a;

@@ -32,19 +32,21 @@ inline __m512 flush_subnormal(__m512 v) {
                                                                            _mm512_set1_epi32(int(0x80000000u)))));
 }
 
-// uint32 [p][rows]: bf16 pairs (k = 2p low half, 2p + 1 high half), zero past kc.
+// Row-major: row i's bf16 pairs at ap[i * KP + p] (k = 2p low half, 2p + 1 high half), zero past kc. The rows
+// sit a fixed KP pairs (512 bytes) apart whatever kc is, so the micro-kernel addresses row i with a constant
+// displacement and this is one conversion and one aligned store per 32 elements (no transpose).
+constexpr int KP = KC / 2;
+
 void prep_bf16(int rows, const float* x, int64_t ldx, int kc, void* out) {
     uint32_t* ap = static_cast<uint32_t*>(out);
     const int pairs = (kc + 1) / 2;
-    alignas(64) uint32_t buf[16];
     for (int i = 0; i < rows; ++i) {
         const float* xr = x + i * ldx;
+        uint32_t* ar = ap + i * KP;
         for (int k = 0; k < kc; k += 32) {
             const __m512 lo = flush_subnormal(_mm512_maskz_loadu_ps(tail_mask(kc - k), xr + k));
             const __m512 hi = flush_subnormal(_mm512_maskz_loadu_ps(tail_mask(kc - k - 16), xr + k + 16));
-            _mm512_store_si512(buf, (__m512i)_mm512_cvtne2ps_pbh(hi, lo));
-            const int p0 = k / 2, np = pairs - p0 < 16 ? pairs - p0 : 16;
-            for (int t = 0; t < np; ++t) ap[(p0 + t) * rows + i] = buf[t];
+            _mm512_mask_storeu_epi32(ar + k / 2, tail_mask(pairs - k / 2), (__m512i)_mm512_cvtne2ps_pbh(hi, lo));
         }
     }
 }
@@ -71,10 +73,10 @@ void ukernel_r(int kc, const uint32_t* ap, const uint8_t* bp, size_t panel_strid
         if (TWO) _mm_prefetch(reinterpret_cast<const char*>(bp1 + size_t(p) * 64) + kPrefetchBytes, _MM_HINT_T0);
         const __m512bh b0 = (__m512bh)_mm512_load_si512(bp + size_t(p) * 64);
         const __m512bh b1 = TWO ? (__m512bh)_mm512_load_si512(bp1 + size_t(p) * 64) : b0;
-        const uint32_t* a = ap + p * R;
+        const uint32_t* a = ap + p;
         #pragma GCC unroll 16
         for (int i = 0; i < R; ++i) {
-            const __m512bh av = (__m512bh)_mm512_set1_epi32(int(a[i]));
+            const __m512bh av = (__m512bh)_mm512_set1_epi32(int(a[i * KP]));
             c0[i] = _mm512_dpbf16_ps(c0[i], av, b0);
             if (TWO) c1[i] = _mm512_dpbf16_ps(c1[i], av, b1);
         }

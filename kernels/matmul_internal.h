@@ -56,7 +56,8 @@ uint8_t* alloc_panels(size_t bytes);
 // ---- activations ----
 // Prepared activation layouts (per row block of `rows` <= mr rows, depth kc, written by prep_a):
 //  F32:          float [k][rows].
-//  BF16 native:  uint32 [p][rows], the bf16 pair (k = 2p low half, 2p + 1 high half) of each row.
+//  BF16 native (AVX512_BF16): uint32 [row][kc_max / 2], the bf16 pairs (k = 2p low half, 2p + 1 high half) of
+//                each row, rows kc_max / 2 pairs apart whatever kc is (a row-major copy: no transpose).
 //  BF16 emulated: float [p][rows][2], the same values widened.
 //  int8 (Q8, Q4): per 32-block: int32 corr[rows] (= -offset * sum q, offset 128 for Q8, 8 for Q4), float d[rows],
 //                then int8 [group < 8][rows][4] (VNNI, scalar) or int16 [group < 8][rows][4] (AVX2).
