@@ -142,6 +142,15 @@ void pack_weights_into(const WeightRef& w, std::unique_ptr<PackedWeights>& dst, 
 // needed and is then reused, so repeated calls of the same shapes do not allocate.
 void matmul(const float* x, int64_t M, int64_t ldx, const WeightRef& W, const float* bias, float* y, int64_t ldy,
             ThreadPool* pool);
+// matmul on the calling thread, with the caller's scratch instead of the thread-local buffers: for products run
+// inside a parallel task, whose thread varies from call to call (a thread-local buffer would grow on whichever
+// thread first gets the largest shape, so a steady state could still allocate). scratch: at least
+// matmul_serial_scratch_bytes(M, W) bytes (for the active ISA; enough for any number of rows up to M), 64-byte
+// aligned. Results bitwise as matmul's.
+// Residual activations are not supported (throws).
+size_t matmul_serial_scratch_bytes(int64_t M, const WeightRef& W);
+void matmul_serial(const float* x, int64_t M, int64_t ldx, const WeightRef& W, const float* bias, float* y,
+                   int64_t ldy, void* scratch);
 // Several products of one x (e.g. a SwiGLU MLP's gate and up projections): y_i = x W_i^T + bias_i, each bitwise
 // as matmul computes it, in one parallel region (one hand-out of tiles over the pool instead of one per weight)
 // when they share K and the weight type and M takes the small-M path; else one matmul after another. No y_i may

@@ -70,6 +70,12 @@ struct Scratch {
 };
 thread_local Scratch t_scratch;
 thread_local Scratch t_act;  // small M: the caller's prepared activations, read by every thread of the call
+// GEMM: the task scratch of each pool slot, owned by the calling thread and sized before the tasks are handed out.
+// Which thread runs a task varies from call to call, so a buffer of the running thread's own would grow on
+// whichever thread first got the largest task, and a steady state could still allocate. Slots past the array
+// use the running thread's t_scratch.
+constexpr int kGemmSlots = 64;
+thread_local Scratch t_gemm_slots[kGemmSlots];
 
 struct Range {
     int64_t b, e;
@@ -373,10 +379,15 @@ bool residual_path(const WeightRef& W) {
     return W.residual_activations && (f == ComputeFormat::Q8 || f == ComputeFormat::Q4);
 }
 
-}  // namespace
+// Scratch of matmul_serial: the small-M path's prepared activations then its tile scratch, or the one GEMM task's.
+size_t serial_scratch_bytes(const Panels& P) {
+    if (ceil_div(P.p.M, P.k.mr) <= kSmallMRowBlocks) return align64(small_m_act_bytes(P, P.p.M)) + small_m_scratch(P);
+    return gemm_scratch(P, ceil_div(P.p.M, P.k.mr) * P.k.mr, ceil_div(P.p.N, kPanel) * kPanel);
+}
 
-void matmul(const float* x, int64_t M, int64_t ldx, const WeightRef& W, const float* bias, float* y, int64_t ldy,
-            ThreadPool* pool) {
+// matmul, or (serial != null, pool null) matmul_serial with its caller's scratch.
+void matmul_run(const float* x, int64_t M, int64_t ldx, const WeightRef& W, const float* bias, float* y, int64_t ldy,
+                ThreadPool* pool, uint8_t* serial) {
     const int64_t N = W.rows, K = W.cols;
     if (!check_args(x, M, ldx, W, y, ldy)) return;
     const ComputeFormat fmt = compute_format(W.type);
@@ -388,6 +399,7 @@ void matmul(const float* x, int64_t M, int64_t ldx, const WeightRef& W, const fl
     }
 
     if (residual_path(W)) {
+        if (serial) fail("matmul_serial: residual activations are not supported");
         matmul_residual(x, M, ldx, W, bias, y, ldy, pool);
         return;
     }
@@ -407,13 +419,15 @@ void matmul(const float* x, int64_t M, int64_t ldx, const WeightRef& W, const fl
         // Small M: the caller prepares the activations, then chunks of nr-column tiles of about kSmallMChunkBytes
         // of weights each (a grain fixed by the shape, not the thread count) are claimed by whichever thread is
         // free, so a late or descheduled worker costs at most its claimed chunk.
-        const SmallM s = small_m_prepare(P, t_act.get(small_m_act_bytes(P, M)));
+        const size_t act_bytes = small_m_act_bytes(P, M);
+        const SmallM s = small_m_prepare(P, serial ? serial : t_act.get(act_bytes));
         const int64_t units = ceil_div(N, k.nr);
         const size_t tile_bytes = kern::panel_bytes(int(fmt), K) * size_t(k.nr / kPanel);
         const int64_t grain = std::max<int64_t>(1, int64_t(kSmallMChunkBytes / tile_bytes));
         const size_t need = small_m_scratch(P);
         auto tiles = [&](int64_t tb, int64_t te, int) {
-            small_m(P, s, tb * k.nr, std::min(N, te * k.nr), need ? t_scratch.get(need) : nullptr);
+            uint8_t* scratch = !need ? nullptr : serial ? serial + align64(act_bytes) : t_scratch.get(need);
+            small_m(P, s, tb * k.nr, std::min(N, te * k.nr), scratch);
         };
         if (T <= 1 || units <= grain)
             tiles(0, units, 0);
@@ -445,8 +459,12 @@ void matmul(const float* x, int64_t M, int64_t ldx, const WeightRef& W, const fl
     }
     const int tasks = nch * mch;
     const size_t need = gemm_scratch(P, ceil_div(mblocks, mch) * k.mr, ceil_div(panels, nch) * kPanel);
-    run_tasks(pool, tasks, [&](int64_t tb, int64_t te, int) {
-        uint8_t* scratch = t_scratch.get(need);
+    Scratch* slots = t_gemm_slots;  // the caller's (the tasks run on other threads)
+    const int n_slots = tasks > 1 && pool ? std::min(pool->size(), kGemmSlots) : 1;
+    if (!serial)
+        for (int i = 0; i < n_slots; ++i) slots[i].get(need);
+    run_tasks(pool, tasks, [&](int64_t tb, int64_t te, int slot) {
+        uint8_t* scratch = serial ? serial : slot < n_slots ? slots[slot].get(need) : t_scratch.get(need);
         for (int64_t t = tb; t < te; ++t) {
             const Range rn = split(panels, nch, int(t / mch));
             const Range rm = split(mblocks, mch, int(t % mch));
@@ -455,6 +473,35 @@ void matmul(const float* x, int64_t M, int64_t ldx, const WeightRef& W, const fl
             if (n0 < n1 && m0 < m1) gemm(P, m0, m1, n0, n1, scratch);
         }
     });
+}
+
+}  // namespace
+
+void matmul(const float* x, int64_t M, int64_t ldx, const WeightRef& W, const float* bias, float* y, int64_t ldy,
+            ThreadPool* pool) {
+    matmul_run(x, M, ldx, W, bias, y, ldy, pool, nullptr);
+}
+
+size_t matmul_serial_scratch_bytes(int64_t M, const WeightRef& W) {
+    const int64_t K = W.cols;
+    ggml_row_size(W.type, K);  // throws when K is not a multiple of the block size
+    const ComputeFormat fmt = compute_format(W.type);
+    if (M <= 0 || W.rows <= 0 || K <= 0) return 64;
+    const IsaKernels& isa = kernels_for(active_isa());
+    const FormatKernels& k = *isa.fmt[int(fmt)];
+    // The largest M of each path up to M (the small-M path's scratch is not below the GEMM path's for fewer rows).
+    size_t bytes = 0;
+    for (int64_t m : {M, std::min<int64_t>(M, kSmallMRowBlocks * k.mr)}) {
+        const MatmulProblem p{nullptr, m, K, W.type, nullptr, ggml_row_size(W.type, K), W.rows, K, nullptr, nullptr, 0};
+        bytes = std::max(bytes, serial_scratch_bytes(Panels{int(fmt), k, *isa.f32, p, W.packed}));
+    }
+    return bytes + 64;
+}
+
+void matmul_serial(const float* x, int64_t M, int64_t ldx, const WeightRef& W, const float* bias, float* y,
+                   int64_t ldy, void* scratch) {
+    if (!scratch || reinterpret_cast<uintptr_t>(scratch) % 64 != 0) fail("matmul_serial: scratch is null or not 64-byte aligned");
+    matmul_run(x, M, ldx, W, bias, y, ldy, nullptr, static_cast<uint8_t*>(scratch));
 }
 
 void matmul_multi(const float* x, int64_t M, int64_t ldx, const MatmulTarget* t, int count, ThreadPool* pool) {

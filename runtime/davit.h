@@ -19,7 +19,7 @@ struct DavitScratch {
     // qkv [., 3C] in the attention sublayers, the MLP's hidden layer [., mlp_ratio * C] in the MLP sublayers: the
     // two widest per-token buffers are never live at once, so they share one.
     std::vector<float> qkv_or_mlp_hidden;
-    std::vector<float> attn_workspace;  // per worker: one task's scores and q / k / v / output slices
+    std::vector<float> attn_workspace;  // per worker: one task's scores, q / k / v / output slices, matmul scratch
 };
 
 // pixels: B images of 3 x H x W (CHW), CLIP-normalised, one after the other. The images share every matrix product

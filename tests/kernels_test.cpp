@@ -391,6 +391,48 @@ TEST(Matmul, BitwiseIdenticalForAnyThreadCount) {
     }
 }
 
+// matmul_serial (the caller's scratch): bitwise as matmul, on both paths, pre-packed or not, for every row count up
+// to the M its scratch was sized for (the attention tasks size it once per call for their largest window).
+TEST(Matmul, SerialWithCallerScratchEqualsMatmulBitwise) {
+    IsaGuard guard;
+    struct Shape {
+        int64_t M, N, K;
+    };
+    const std::vector<Shape> shapes = {{144, 144, 32}, {144, 32, 144}, {32, 32, 300}, {130, 600, 64}, {7, 45, 96}};
+    tp::ThreadPool p2(2);
+    for (Isa isa : supported_isas()) {
+        tp::set_active_isa(isa);
+        for (GGMLType t : kTypes) {
+            uint32_t seed = 300;
+            for (const Shape& s : shapes) {
+                if (is_block(t) && s.K % 32 != 0) continue;
+                Problem p = make_problem(t, s.M, s.N, s.K, true, 3, 2, seed++);
+                p.w.packed = tp::pack_weights(p.w.ref(), &p2);
+                for (bool packed : {false, true}) {
+                    if (packed && !p.w.packed) continue;
+                    const tp::WeightRef w = packed ? p.w.packed_ref() : p.w.ref();
+                    const size_t bytes = tp::matmul_serial_scratch_bytes(s.M, w);
+                    void* scratch = std::aligned_alloc(64, (bytes + 63) / 64 * 64);
+                    for (int64_t m : {s.M, s.M / 2 + 1, int64_t(13), int64_t(1)}) {
+                        if (m > s.M) continue;
+                        Problem q = p;
+                        q.M = m;
+                        const std::vector<float> want = run(q, &p2, packed);
+                        std::vector<float> y(size_t(m * q.ldy), kSentinel);
+                        tp::matmul_serial(q.x.data(), m, q.ldx, w, q.bias.data(), y.data(), q.ldy, scratch);
+                        ASSERT_EQ(0, std::memcmp(y.data(), want.data(), y.size() * sizeof(float)))
+                            << describe(isa, t, m, s.N, s.K, true) << (packed ? " pre-packed" : "");
+                    }
+                    std::free(scratch);
+                }
+            }
+        }
+    }
+    std::vector<float> y(4);
+    EXPECT_THROW(tp::matmul_serial(y.data(), 1, 4, {GGMLType::F32, y.data(), 1, 4}, nullptr, y.data() + 1, 1, nullptr),
+                 tp::Error);
+}
+
 // matmul_multi: each product bitwise as its own matmul call, fused (same K and type, small M; a chunk of tiles
 // may span two products) or not (different K, large M, residual activations), pre-packed or not, any pool size.
 TEST(Matmul, MultiEqualsSeparateCallsBitwise) {
