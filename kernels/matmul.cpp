@@ -32,6 +32,9 @@ using kern::MatmulProblem;
 
 // Up to this many row blocks, the small-M loop order (all rows per panel, weights streamed once).
 constexpr int64_t kSmallMRowBlocks = 4;
+// GEMM: an NC block's pre-packed panels up to this size (over all of K) are read once per row block (they stay
+// in the 1 MB L2 of a Zen 5 core next to the row block's activations and output tile).
+constexpr size_t kGemmPanelsInCache = 512 << 10;
 // Small M: weight bytes per chunk of tiles the threads claim (enough work to amortise a claim, small enough that
 // a descheduled worker holds up little and the last chunks balance).
 constexpr size_t kSmallMChunkBytes = 128 << 10;
@@ -292,6 +295,34 @@ void gemm(const Panels& P, int64_t m0, int64_t m1, int64_t n0, int64_t n1, uint8
                          abig + size_t(((mb - m0) / k.mr) * kbs + kb) * ab);
     for (int64_t nc0 = n0; nc0 < n1; nc0 += k.nc) {
         const int64_t nc1 = std::min<int64_t>(nc0 + k.nc, n1);
+        if (P.packed && size_t(ceil_div(nc1 - nc0, kPanel)) * P.packed->panel_bytes() <= kGemmPanelsInCache) {
+            // The block's pre-packed panels over all of K stay in cache: K blocks inside the row block, so its
+            // output tile stays in L1 between K blocks instead of streaming through memory once per K block (the
+            // same operations on every element, in the same order).
+            const size_t stride = P.packed->panel_bytes();
+            const uint8_t* b = P.packed->data() + size_t(nc0 / kPanel) * stride;
+            for (int64_t mb = m0; mb < m1; mb += k.mr) {
+                const int rows = int(std::min<int64_t>(k.mr, m1 - mb));
+                for (int64_t k0 = 0; k0 < p.K; k0 += k.kc) {
+                    const int kc = int(std::min<int64_t>(k.kc, p.K - k0));
+                    const bool last = k0 + kc == p.K;
+                    const uint8_t* a;
+                    if (hoist) {
+                        a = abig + size_t(((mb - m0) / k.mr) * kbs + k0 / k.kc) * ab;
+                    } else {
+                        k.prep_a(rows, p.x + mb * p.ldx + k0, p.ldx, kc, ap);
+                        a = ap;
+                    }
+                    const uint8_t* bk = b + kern::panel_offset(P.fmt, k0);
+                    for (int64_t jb = nc0; jb < nc1; jb += k.nr) {
+                        const int nv = int(std::min<int64_t>(k.nr, nc1 - jb));
+                        k.ukernel(rows, kc, a, bk + size_t((jb - nc0) / kPanel) * stride, stride,
+                                  p.y + mb * p.ldy + jb, p.ldy, nv, k0 > 0, last && p.bias ? p.bias + jb : nullptr);
+                    }
+                }
+            }
+            continue;
+        }
         for (int64_t k0 = 0; k0 < p.K; k0 += k.kc) {
             const int kc = int(std::min<int64_t>(k.kc, p.K - k0));
             const bool accumulate = k0 > 0, last = k0 + kc == p.K;
