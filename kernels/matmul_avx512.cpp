@@ -124,25 +124,14 @@ void transpose_panel(const float* const* rows, int kc, float* dst) {
         for (int j = 0; j < kPanel; ++j) dst[int64_t(k) * kPanel + j] = rows[j][k];
 }
 
-// ap[k * R + i] = x[i * ldx + k], i < R, k < kc.
+// Row-major: ap[i * KC + k] = x[i * ldx + k], i < R, k < kc. The rows sit a fixed KC floats (1 KB) apart
+// whatever kc is, so the micro-kernel addresses row i with a constant displacement and this is a plain copy.
 void pack_a(int R, const float* x, int64_t ldx, int kc, void* out) {
     float* ap = static_cast<float*>(out);
-    int i0 = 0;
-    for (; i0 + 8 <= R; i0 += 8) {
-        const float* rows[8];
-        for (int r = 0; r < 8; ++r) rows[r] = x + (i0 + r) * ldx;
-        int k = 0;
-        for (; k + 8 <= kc; k += 8) transpose8(rows, k, ap + k * R + i0, R);
-        for (; k < kc; ++k)
-            for (int r = 0; r < 8; ++r) ap[k * R + i0 + r] = rows[r][k];
-    }
-    for (int i = i0; i < R; ++i) {
-        const float* xr = x + i * ldx;
-        for (int k = 0; k < kc; ++k) ap[k * R + i] = xr[k];
-    }
+    for (int i = 0; i < R; ++i) std::memcpy(ap + i * KC, x + i * ldx, sizeof(float) * size_t(kc));
 }
 
-// c[i, j] (i < R, j < nv) = (accumulate ? c : 0) + sum_k ap[k, i] * B[k, j] (FMA chain in k order), + bias[j]
+// c[i, j] (i < R, j < nv) = (accumulate ? c : 0) + sum_k ap[i, k] * B[k, j] (FMA chain in k order), + bias[j]
 // when bias is given. TWO: columns 16..31 from the second panel (nv > 16).
 template <int R, bool TWO>
 void ukernel(int kc, const float* ap, const float* bp, size_t panel_stride, float* c, int64_t ldc, int nv,
@@ -165,10 +154,10 @@ void ukernel(int kc, const float* ap, const float* bp, size_t panel_stride, floa
         if (TWO) _mm_prefetch(reinterpret_cast<const char*>(bp1 + k * kPanel) + kPrefetchBytes, _MM_HINT_T0);
         const __m512 b0 = _mm512_load_ps(bp + k * kPanel);
         const __m512 b1 = TWO ? _mm512_load_ps(bp1 + k * kPanel) : b0;
-        const float* a = ap + k * R;
+        const float* a = ap + k;
         #pragma GCC unroll 16
         for (int i = 0; i < R; ++i) {
-            const __m512 av = _mm512_set1_ps(a[i]);
+            const __m512 av = _mm512_set1_ps(a[i * KC]);
             c0[i] = _mm512_fmadd_ps(av, b0, c0[i]);
             if (TWO) c1[i] = _mm512_fmadd_ps(av, b1, c1[i]);
         }

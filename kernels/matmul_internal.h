@@ -55,7 +55,7 @@ uint8_t* alloc_panels(size_t bytes);
 
 // ---- activations ----
 // Prepared activation layouts (per row block of `rows` <= mr rows, depth kc, written by prep_a):
-//  F32:          float [k][rows].
+//  F32:          float [k][rows]; AVX-512: float [row][kc_max], rows kc_max apart whatever kc is (a plain copy).
 //  BF16 native (AVX512_BF16): uint32 [row][kc_max / 2], the bf16 pairs (k = 2p low half, 2p + 1 high half) of
 //                each row, rows kc_max / 2 pairs apart whatever kc is (a row-major copy: no transpose).
 //  BF16 emulated: float [p][rows][2], the same values widened.
