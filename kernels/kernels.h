@@ -136,10 +136,10 @@ void pack_weights_into(const WeightRef& w, std::unique_ptr<PackedWeights>& dst, 
 // tp::Error. y must not overlap x, W or bias; y's padding (columns N..ldy-1) is never written. pool may be null
 // (single thread). For a given active ISA, results are bitwise identical for every pool size, and with or without
 // pre-packed panels.
-// Scratch: each thread that runs a part of a matmul (the caller and the pool's workers) keeps thread_local buffers
-// (kernels/matmul.cpp) for the prepared activations (small M: the caller's, shared with the workers for the call)
-// and, for weights not pre-packed, the panels packed per call; each grows to the largest size that thread has
-// needed and is then reused, so repeated calls of the same shapes do not allocate.
+// Scratch: thread_local buffers (kernels/matmul.cpp) for the prepared activations (small M: the caller's, shared
+// with the workers for the call) and, for weights not pre-packed, the panels packed per call; the GEMM path's task
+// buffers are the caller's, one per pool slot, sized before the tasks are handed out. Each grows to the largest
+// size needed and is then reused, so repeated calls of the same shapes from the same thread do not allocate.
 void matmul(const float* x, int64_t M, int64_t ldx, const WeightRef& W, const float* bias, float* y, int64_t ldy,
             ThreadPool* pool);
 // matmul on the calling thread, with the caller's scratch instead of the thread-local buffers: for products run
