@@ -266,6 +266,25 @@ TEST(BenchCli, BenchActionTimesTheActionHeadAlone) {
     EXPECT_NE(bad.err.find("--threads"), std::string::npos) << bad.err;
 }
 
+TEST(BenchCli, BenchMatmulTimesOneShape) {
+    for (const char* type : {"f32", "f16", "bf16", "q8_0", "q4_0"}) {
+        auto r = tp_test::run(tp_test::cli() + " bench-matmul --type " + type +
+                              " --m 3 --n 40 --k 64 --threads 2 --repeat 5 --working-set-mib 1");
+        ASSERT_EQ(r.exit_code, 0) << type << ": " << r.err;
+        for (const char* s : {"M=3 N=40 K=64", "copies cycled (cold)", "GB/s of weights", "over 5 products"})
+            EXPECT_NE(r.out.find(s), std::string::npos) << type << ": " << s << "\n" << r.out;
+    }
+    auto hot = tp_test::run(tp_test::cli() + " bench-matmul --hot --repeat 3 --m 1 --n 16 --k 32");
+    EXPECT_EQ(hot.exit_code, 0) << hot.err;
+    EXPECT_NE(hot.out.find("one matrix (hot)"), std::string::npos) << hot.out;
+    auto bad_type = tp_test::run(tp_test::cli() + " bench-matmul --type q5_1");
+    EXPECT_EQ(bad_type.exit_code, 2);
+    EXPECT_NE(bad_type.err.find("--type q5_1"), std::string::npos) << bad_type.err;
+    auto bad_k = tp_test::run(tp_test::cli() + " bench-matmul --type q8_0 --k 48");
+    EXPECT_EQ(bad_k.exit_code, 2);
+    EXPECT_NE(bad_k.err.find("--k 48"), std::string::npos) << bad_k.err;
+}
+
 TEST(BenchCli, ComparesWithThePyTorchReferenceInTheSameRun) {
     if (!tp_test::python_has("torch"))  // install-deps.sh installs python3-torch: under CI its absence fails
         TP_SKIP_TEST("bench --reference (PyTorch timing and action comparison)",
