@@ -119,16 +119,12 @@ void action_context(const Model& m, const float* features, int N, ActionContext&
                     c.eps_rms);
         linear(ctx.context.data(), N, k.ca_v, nullptr, ctx.vals[b].data(), pool);
     }
+    // On the calling thread: packing is a small part of this stage, and a worker's first packing would grow its
+    // thread-local scratch inside a later step (the allocation contract of runtime/policy.h).
     ctx.head_kv.resize(static_cast<size_t>(c.dit_layers) * heads);
-    ctx.gather.resize(pool ? pool->size() : 1);
-    auto pack_blocks = [&](int64_t b0, int64_t b1, int slot) {
-        for (int64_t b = b0; b < b1; ++b)
-            pack_head_kv(ctx.keys[b].data(), ctx.vals[b].data(), N, heads, hd, &ctx.head_kv[b * heads], ctx.gather[slot]);
-    };
-    if (pool)
-        pool->parallel_for(c.dit_layers, pack_blocks);
-    else
-        pack_blocks(0, c.dit_layers, 0);
+    for (int b = 0; b < c.dit_layers; ++b)
+        pack_head_kv(ctx.keys[b].data(), ctx.vals[b].data(), N, heads, hd, &ctx.head_kv[static_cast<size_t>(b) * heads],
+                     ctx.gather);
 }
 
 void flow_velocity(const Model& m, const ActionContext& ctx, const TimeConditioning& tc, const float* z, float* v,

@@ -35,7 +35,7 @@ struct ActionContext {
     // step's cross-attention reads them as they are, instead of gathering and packing each head's slices again.
     std::vector<PackedHeadKV> head_kv;
     std::vector<float> normed;                  // scratch: RmsNorm(features)
-    std::vector<std::vector<float>> gather;     // scratch per worker: a head's slices before packing
+    std::vector<float> gather;                  // scratch: a head's slices before packing
 };
 
 void action_context(const Model& m, const float* features, int N, ActionContext& ctx, ThreadPool* pool);

@@ -40,19 +40,6 @@ void add_parallel(float* x, const float* branch, int64_t rows, int64_t dim, Thre
                   [&](int64_t r0, int64_t r1) { add_inplace(x + r0 * dim, branch + r0 * dim, (r1 - r0) * dim); });
 }
 
-// Per-worker workspaces of the attention tasks: `floats` floats then `matmul_bytes` of matmul_serial scratch, each
-// worker's 64-byte aligned (the tasks' products run through matmul_serial, so no thread grows a thread-local
-// buffer in whichever task it happens to get). Returns the stride between workers in floats.
-size_t size_workspaces(std::vector<float>& ws, int workers, size_t floats, size_t matmul_bytes) {
-    const size_t stride = (floats + 15) / 16 * 16 + (matmul_bytes + 63) / 64 * 16;
-    ws.resize(stride * workers + 16);
-    return stride;
-}
-float* workspace(std::vector<float>& ws, size_t stride, int worker) {
-    const uintptr_t base = (reinterpret_cast<uintptr_t>(ws.data()) + 63) & ~uintptr_t(63);
-    return reinterpret_cast<float*>(base) + stride * worker;
-}
-
 }  // namespace
 
 void patch_embed(const float* x, int B, bool x_is_chw, int H, int W, int Cin, const Tensor& weight,
@@ -136,7 +123,7 @@ void window_attention_residual(float* x, int B, int H, int W, int C, int heads, 
     const size_t ws_stride = size_workspaces(s.attn_workspace, n_workers, per_worker, mm_bytes);
     auto task = [&](int64_t begin, int64_t end, int worker) {
         float* scores = workspace(s.attn_workspace, ws_stride, worker);
-        void* mm = scores + (per_worker + 15) / 16 * 16;
+        void* mm = workspace_matmul_scratch(scores, per_worker);
         float* qbuf = scores + static_cast<size_t>(N) * N;
         float* kbuf = qbuf + static_cast<size_t>(N) * hd;
         float* vt = kbuf + static_cast<size_t>(N) * hd;
@@ -199,7 +186,7 @@ void channel_attention_residual(float* x, int B, int n_tok, int C, int groups, c
     const size_t ws_stride = size_workspaces(s.attn_workspace, n_workers, per_worker, mm_bytes);
     auto task = [&](int64_t begin, int64_t end, int worker) {
         float* qt = workspace(s.attn_workspace, ws_stride, worker);
-        void* mm = qt + (per_worker + 15) / 16 * 16;
+        void* mm = workspace_matmul_scratch(qt, per_worker);
         float* kt = qt + static_cast<size_t>(cg) * n_tok;
         float* A = kt + static_cast<size_t>(cg) * n_tok;
         for (int64_t task_index = begin; task_index < end; ++task_index) {

@@ -10,17 +10,23 @@ namespace tp {
 
 namespace {
 
-// One head: S = q_h K_h^T, a (causal) softmax per row, out_h = S V_h (rows of ldo floats). S: nq x nk scratch.
+// One head: S = q_h K_h^T, a (causal) softmax per row, out_h = S V_h (rows of ldo floats). S: nq x nk scratch;
+// mm: matmul_serial scratch for both products (attention_matmul_bytes).
 void attend_head(const float* qh, int nq, int nk, int hd, const WeightRef& keys, const WeightRef& values_t,
-                 bool causal, float* S, float* out_h, int ldo) {
-    matmul(qh, nq, hd, keys, nullptr, S, nk, nullptr);
+                 bool causal, float* S, float* out_h, int ldo, void* mm) {
+    matmul_serial(qh, nq, hd, keys, nullptr, S, nk, mm);
     for (int i = 0; i < nq; ++i) {
         float* row = S + static_cast<size_t>(i) * nk;
         const int visible = causal ? std::min(nk, i + 1) : nk;
         softmax_row(row, visible);
         for (int j = visible; j < nk; ++j) row[j] = 0.0f;  // masked keys get exactly zero weight
     }
-    matmul(S, nq, nk, values_t, nullptr, out_h, ldo, nullptr);
+    matmul_serial(S, nq, nk, values_t, nullptr, out_h, ldo, mm);
+}
+
+size_t attention_matmul_bytes(int nq, int nk, int hd) {
+    return std::max(matmul_serial_scratch_bytes(nq, WeightRef{GGMLType::F32, nullptr, nk, hd}),
+                    matmul_serial_scratch_bytes(nq, WeightRef{GGMLType::F32, nullptr, hd, nk}));
 }
 
 void gather_head_q(const float* q, int nq, int W, int h, int hd, float* qh) {
@@ -50,9 +56,10 @@ void multi_head_attention(const float* q, const float* k, const float* v, int nq
     const int n_workers = pool ? pool->size() : 1;
     // Per worker: scores nq x nk, and the head's q, k (rows) and v^T gathered contiguous for the matmul kernel.
     const size_t per_worker = static_cast<size_t>(nq) * nk + static_cast<size_t>(nq) * hd + 2 * static_cast<size_t>(nk) * hd;
-    workspace.resize(static_cast<size_t>(n_workers) * per_worker);
+    const size_t stride = size_workspaces(workspace, n_workers, per_worker, attention_matmul_bytes(nq, nk, hd));
     auto task = [&](int64_t begin, int64_t end, int worker) {
-        float* S = &workspace[static_cast<size_t>(worker) * per_worker];
+        float* S = tp::workspace(workspace, stride, worker);
+        void* mm = workspace_matmul_scratch(S, per_worker);
         float* qh = S + static_cast<size_t>(nq) * nk;
         float* kh = qh + static_cast<size_t>(nq) * hd;
         float* vt = kh + static_cast<size_t>(nk) * hd;
@@ -60,7 +67,7 @@ void multi_head_attention(const float* q, const float* k, const float* v, int nq
             gather_head_q(q, nq, W, int(h), hd, qh);
             gather_head_kv(k, v, nk, W, int(h), hd, kh, vt);
             attend_head(qh, nq, nk, hd, WeightRef{GGMLType::F32, kh, nk, hd}, WeightRef{GGMLType::F32, vt, hd, nk},
-                        causal, S, out + h * hd, W);
+                        causal, S, out + h * hd, W, mm);
         }
     };
     if (attention_in_parallel(pool, heads, nq, nk, hd))
@@ -87,9 +94,10 @@ void multi_head_attention_packed(const float* q, int nq, const PackedHeadKV* kv,
     const int W = heads * hd;
     const int n_workers = pool ? pool->size() : 1;
     const size_t per_worker = static_cast<size_t>(nq) * nk + static_cast<size_t>(nq) * hd;
-    workspace.resize(static_cast<size_t>(n_workers) * per_worker);
+    const size_t stride = size_workspaces(workspace, n_workers, per_worker, attention_matmul_bytes(nq, nk, hd));
     auto task = [&](int64_t begin, int64_t end, int worker) {
-        float* S = &workspace[static_cast<size_t>(worker) * per_worker];
+        float* S = tp::workspace(workspace, stride, worker);
+        void* mm = workspace_matmul_scratch(S, per_worker);
         float* qh = S + static_cast<size_t>(nq) * nk;
         for (int64_t h = begin; h < end; ++h) {
             const PackedWeights* K = kv[h].keys.get();
@@ -98,7 +106,7 @@ void multi_head_attention_packed(const float* q, int nq, const PackedHeadKV* kv,
                 fail("attention: head ", h, "'s packed keys / values do not match ", nk, " keys of ", hd);
             gather_head_q(q, nq, W, int(h), hd, qh);
             attend_head(qh, nq, nk, hd, WeightRef{GGMLType::F32, nullptr, nk, hd, K},
-                        WeightRef{GGMLType::F32, nullptr, hd, nk, Vt}, false, S, out + h * hd, W);
+                        WeightRef{GGMLType::F32, nullptr, hd, nk, Vt}, false, S, out + h * hd, W, mm);
         }
     };
     if (attention_in_parallel(pool, heads, nq, nk, hd))

@@ -75,6 +75,17 @@ void silu(float* x, int64_t n) {
 
 void softmax_row(float* x, int64_t n) { softmax_inplace(x, n); }
 
+size_t size_workspaces(std::vector<float>& ws, int workers, size_t floats, size_t matmul_bytes) {
+    const size_t stride = (floats + 15) / 16 * 16 + (matmul_bytes + 63) / 64 * 16;
+    ws.resize(stride * workers + 16);
+    return stride;
+}
+float* workspace(std::vector<float>& ws, size_t stride, int worker) {
+    const uintptr_t base = (reinterpret_cast<uintptr_t>(ws.data()) + 63) & ~uintptr_t(63);
+    return reinterpret_cast<float*>(base) + stride * worker;
+}
+void* workspace_matmul_scratch(float* worker_floats, size_t floats) { return worker_floats + (floats + 15) / 16 * 16; }
+
 void add_inplace(float* y, const float* x, int64_t n) {
     for (int64_t i = 0; i < n; ++i) y[i] += x[i];
 }

@@ -50,4 +50,13 @@ void softmax_row(float* x, int64_t n);
 
 void add_inplace(float* y, const float* x, int64_t n);
 
+// Per-worker workspaces of tasks spread over a pool (attention heads, windows): `floats` floats then `matmul_bytes`
+// of matmul_serial scratch per worker, each worker's 64-byte aligned. The tasks' products run through
+// matmul_serial with this scratch, so no thread grows a thread-local buffer in whichever task it happens to get (a
+// steady-state step must not allocate: runtime/policy.h). size_workspaces resizes ws and returns the stride between
+// workers in floats; workspace returns worker w's floats (its matmul scratch starts (floats + 15) / 16 * 16 later).
+size_t size_workspaces(std::vector<float>& ws, int workers, size_t floats, size_t matmul_bytes);
+float* workspace(std::vector<float>& ws, size_t stride, int worker);
+void* workspace_matmul_scratch(float* worker_floats, size_t floats);
+
 }  // namespace tp
