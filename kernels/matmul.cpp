@@ -490,7 +490,10 @@ void matmul_run(const float* x, int64_t M, int64_t ldx, const WeightRef& W, cons
     }
     const int tasks = nch * mch;
     const size_t need = gemm_scratch(P, ceil_div(mblocks, mch) * k.mr, ceil_div(panels, nch) * kPanel);
-    Scratch* slots = t_gemm_slots;  // the caller's (the tasks run on other threads)
+    // The caller's (the tasks run on other threads). Not touched by matmul_serial: a thread's first use of a
+    // thread_local with a destructor registers it (__cxa_thread_atexit allocates), so a worker's first serial GEMM
+    // inside a steady-state step would allocate.
+    Scratch* slots = serial ? nullptr : t_gemm_slots;
     const int n_slots = tasks > 1 && pool ? std::min(pool->size(), kGemmSlots) : 1;
     if (!serial)
         for (int i = 0; i < n_slots; ++i) slots[i].get(need);
