@@ -1,7 +1,8 @@
 // Pins runtime/policy.h's allocation contract: once a PolicyState has run a step, another step with the same
 // image size, instruction and (default) sampler makes no heap allocation, on any thread. The test binary
 // interposes glibc's allocation entry points (malloc, calloc, realloc, aligned_alloc, posix_memalign, memalign;
-// operator new goes through malloc) and counts calls while a step runs.
+// operator new goes through malloc) and counts calls while a step runs; under AddressSanitizer (make test-sanitize),
+// which owns those entry points, its allocator hooks count them instead.
 // THINKPROPRIO_ALLOC_TRACE=1 prints a backtrace of each counted allocation (to find a new one).
 #include <execinfo.h>
 #include <unistd.h>
@@ -16,12 +17,6 @@
 #include "runtime/policy.h"
 #include "tests/tiny_fixture.h"
 
-extern "C" {
-void* __libc_malloc(size_t);
-void* __libc_calloc(size_t, size_t);
-void* __libc_realloc(void*, size_t);
-void* __libc_memalign(size_t, size_t);
-}
 
 namespace {
 std::atomic<bool> g_counting{false};
@@ -43,6 +38,26 @@ void count() {
 }
 }  // namespace
 
+#if defined(__SANITIZE_ADDRESS__)
+// make test-sanitize: ASan replaces malloc and friends itself, so a second definition here cannot coexist with it
+// (the binary crashed at start-up); its allocator calls these hooks for every allocation instead (operator new
+// included), so the same contract is counted under the sanitizers too.
+extern "C" {
+void __sanitizer_install_malloc_and_free_hooks(void (*malloc_hook)(const volatile void*, size_t),
+                                               void (*free_hook)(const volatile void*));
+}
+namespace {
+void on_malloc(const volatile void*, size_t) { count(); }
+void on_free(const volatile void*) {}
+const bool g_hooks_installed = (__sanitizer_install_malloc_and_free_hooks(on_malloc, on_free), true);
+}  // namespace
+#else
+extern "C" {
+void* __libc_malloc(size_t);
+void* __libc_calloc(size_t, size_t);
+void* __libc_realloc(void*, size_t);
+void* __libc_memalign(size_t, size_t);
+}
 extern "C" {
 void* malloc(size_t n) {
     count();
@@ -72,6 +87,7 @@ int posix_memalign(void** out, size_t align, size_t n) {
     return 0;
 }
 }
+#endif
 
 namespace {
 
@@ -85,10 +101,15 @@ long allocations_in(const std::function<void()>& fn) {
 
 TEST(PolicyAlloc, TheCounterSeesAllocations) {
     // the test cannot pass by counting nothing
+    // (each pointer escapes through a volatile store: an allocation whose result is unused may be removed by the
+    // compiler, as GCC -O3 does for the aligned_alloc / free pair in the sanitizer build)
+    static void* volatile sink;
     EXPECT_GE(allocations_in([] {
                   std::vector<float>* v = new std::vector<float>(1000);
+                  sink = v->data();
                   delete v;
                   void* p = std::aligned_alloc(64, 4096);
+                  sink = p;
                   std::free(p);
               }),
               3);
