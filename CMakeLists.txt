@@ -184,7 +184,11 @@ set(TP_PYTHON_SANITIZE_ENV "")
 if(TP_SANITIZE)
   execute_process(COMMAND ${CMAKE_CXX_COMPILER} -print-file-name=libasan.so OUTPUT_VARIABLE TP_LIBASAN
                   OUTPUT_STRIP_TRAILING_WHITESPACE)
-  set(TP_PYTHON_SANITIZE_ENV "LD_PRELOAD=${TP_LIBASAN};ASAN_OPTIONS=detect_leaks=0;")
+  # libstdc++ preloaded too: python3 does not link it, and ASan's __cxa_throw interceptor must find the real one
+  # when it starts (else the first C++ exception aborts with "CHECK failed: ... real___cxa_throw").
+  execute_process(COMMAND ${CMAKE_CXX_COMPILER} -print-file-name=libstdc++.so.6 OUTPUT_VARIABLE TP_LIBSTDCXX
+                  OUTPUT_STRIP_TRAILING_WHITESPACE)
+  set(TP_PYTHON_SANITIZE_ENV "LD_PRELOAD=${TP_LIBASAN}:${TP_LIBSTDCXX};ASAN_OPTIONS=detect_leaks=0;")
 endif()
 # scripts/bench_compare.py's decisions (skips, export checks, targets, tables) without running an engine.
 add_test(NAME bench_compare_logic COMMAND ${TP_PYTHON3} ${CMAKE_SOURCE_DIR}/tests/python/test_bench_compare.py)

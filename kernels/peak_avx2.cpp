@@ -33,7 +33,9 @@ int32_t peak_loop_int8_avx2(int64_t iters) {
     __m256i s = x[0];
     for (int i = 1; i < 12; ++i) s = _mm256_add_epi32(s, x[i]);
     const __m128i h = _mm_add_epi32(_mm256_castsi256_si128(s), _mm256_extracti128_si256(s, 1));
-    return _mm_cvtsi128_si32(h) + _mm_extract_epi32(h, 1) + _mm_extract_epi32(h, 2) + _mm_extract_epi32(h, 3);
+    // summed as unsigned: the lanes wrap by design, and a signed int overflow is undefined behaviour
+    return static_cast<int32_t>(uint32_t(_mm_cvtsi128_si32(h)) + uint32_t(_mm_extract_epi32(h, 1)) +
+                                uint32_t(_mm_extract_epi32(h, 2)) + uint32_t(_mm_extract_epi32(h, 3)));
 }
 
 uint64_t peak_read_avx2(const uint8_t* p, size_t bytes) {
@@ -46,7 +48,7 @@ uint64_t peak_read_avx2(const uint8_t* p, size_t bytes) {
     __m256i s = acc[0];
     for (int i = 1; i < 8; ++i) s = _mm256_add_epi64(s, acc[i]);
     const __m128i h = _mm_add_epi64(_mm256_castsi256_si128(s), _mm256_extracti128_si256(s, 1));
-    return static_cast<uint64_t>(_mm_cvtsi128_si64(h) + _mm_extract_epi64(h, 1));
+    return uint64_t(_mm_cvtsi128_si64(h)) + uint64_t(_mm_extract_epi64(h, 1));  // unsigned: wrapping is defined
 }
 
 }  // namespace kern

@@ -30,7 +30,11 @@ uint64_t peak_read_avx512(const uint8_t* p, size_t bytes) {
         for (int i = 0; i < 4; ++i)
             acc[i] = _mm512_add_epi64(acc[i], _mm512_loadu_si512(reinterpret_cast<const void*>(p + o + 64 * i)));
     const __m512i s = _mm512_add_epi64(_mm512_add_epi64(acc[0], acc[1]), _mm512_add_epi64(acc[2], acc[3]));
-    return static_cast<uint64_t>(_mm512_reduce_add_epi64(s));
+    alignas(64) uint64_t lanes[8];  // summed as unsigned (wrapping is defined), not _mm512_reduce_add_epi64's signed adds
+    _mm512_store_si512(lanes, s);
+    uint64_t t = 0;
+    for (int i = 0; i < 8; ++i) t += lanes[i];
+    return t;
 }
 
 }  // namespace kern

@@ -16,7 +16,13 @@ int32_t peak_loop_int8_avx512vnni(int64_t iters) {
         for (int i = 0; i < 12; ++i) x[i] = _mm512_dpbusd_epi32(x[i], a, b);
     __m512i s = x[0];
     for (int i = 1; i < 12; ++i) s = _mm512_add_epi32(s, x[i]);
-    return _mm512_reduce_add_epi32(s);
+    // Summed as unsigned: the lanes wrap by design, and a signed overflow (as in _mm512_reduce_add_epi32's generic
+    // code) is undefined behaviour (UBSan reported it under make test-sanitize).
+    alignas(64) uint32_t lanes[16];
+    _mm512_store_si512(lanes, s);
+    uint32_t t = 0;
+    for (int i = 0; i < 16; ++i) t += lanes[i];
+    return static_cast<int32_t>(t);
 }
 
 }  // namespace kern

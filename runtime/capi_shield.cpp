@@ -30,6 +30,16 @@ void copy_motion(const sh::MotionParams& m, tp_shield_params& p) {
     p.gripper_state_index = m.gripper_state_index;
 }
 
+// A C enum field read as its int: a C caller may store any int there, and loading a value outside the enum's
+// range as the C++ enum type is undefined behaviour (UBSan reported params.policy = 7 under make test-sanitize).
+template <class E>
+int enum_field(const E& e) {
+    static_assert(sizeof(E) == sizeof(int), "C enums are int-sized here");
+    int v = 0;
+    std::memcpy(&v, &e, sizeof v);
+    return v;
+}
+
 // The C parameters as the shield's; a bad field throws tp::Error naming it.
 sh::ShieldParams to_params(const tp_shield_params& c) {
     sh::ShieldParams p;
@@ -37,26 +47,27 @@ sh::ShieldParams to_params(const tp_shield_params& c) {
     for (int k = 0; k < 3; ++k) m.position_index[k] = c.position_index[k], m.orientation_index[k] = c.orientation_index[k];
     m.translation_scale = c.translation_scale;
     m.rotation_scale = c.rotation_scale;
-    if (c.frame != TP_FRAME_WORLD && c.frame != TP_FRAME_TOOL) tp::fail("params.frame = ", static_cast<int>(c.frame), " is not a tp_action_frame");
-    m.frame = c.frame == TP_FRAME_TOOL ? sh::ActionFrame::Tool : sh::ActionFrame::World;
+    const int frame = enum_field(c.frame);
+    if (frame != TP_FRAME_WORLD && frame != TP_FRAME_TOOL) tp::fail("params.frame = ", frame, " is not a tp_action_frame");
+    m.frame = frame == TP_FRAME_TOOL ? sh::ActionFrame::Tool : sh::ActionFrame::World;
     m.gripper_action_index = c.gripper_action_index;
     m.gripper_state_index = c.gripper_state_index;
     for (int k = 0; k < 3; ++k)
         if (!std::isfinite(c.tool_size[k])) tp::fail("params.tool_size[", k, "] is not finite");
-    switch (c.tool_shape) {
+    switch (enum_field(c.tool_shape)) {
         case TP_TOOL_SPHERE: p.tool = sh::Shape::sphere(c.tool_size[0]); break;
         case TP_TOOL_BOX: p.tool = sh::Shape::box({c.tool_size[0] / 2, c.tool_size[1] / 2, c.tool_size[2] / 2}); break;
         case TP_TOOL_CAPSULE: p.tool = sh::Shape::capsule(c.tool_size[0], c.tool_size[1] / 2); break;
-        default: tp::fail("params.tool_shape = ", static_cast<int>(c.tool_shape), " is not a tp_tool_shape");
+        default: tp::fail("params.tool_shape = ", enum_field(c.tool_shape), " is not a tp_tool_shape");
     }
     p.tool_offset = {c.tool_offset[0], c.tool_offset[1], c.tool_offset[2]};
     p.clearance = c.clearance;
     p.check_swept = c.check_swept != 0;
-    switch (c.policy) {
+    switch (enum_field(c.policy)) {
         case TP_SHIELD_REPORT: p.policy = sh::Policy::Report; break;
         case TP_SHIELD_TRUNCATE: p.policy = sh::Policy::Truncate; break;
         case TP_SHIELD_STOP: p.policy = sh::Policy::Stop; break;
-        default: tp::fail("params.policy = ", static_cast<int>(c.policy), " is not a tp_shield_policy");
+        default: tp::fail("params.policy = ", enum_field(c.policy), " is not a tp_shield_policy");
     }
     p.validate("params");
     return p;

@@ -382,6 +382,11 @@ TEST(Convert, TinySafetensorsAndCkptToEveryType) {
 // width 256: 249 MiB), where the ~100 MiB fixed cost (tokenizer, code) does not hide the effect; the peak RSS the
 // converter prints is checked against the same measurement.
 TEST(Convert, PeakMemoryStaysBelowTheCheckpointSize) {
+#if defined(__SANITIZE_ADDRESS__)
+    // AddressSanitizer's shadow memory and freed-memory quarantine multiply the process's RSS (620 MiB for a 249 MiB
+    // checkpoint under make test-sanitize): the converter's own footprint is measured by the plain build.
+    GTEST_SKIP() << "peak RSS is not the converter's under AddressSanitizer (shadow memory, quarantine)";
+#endif
     const std::string dir = tp_test::temp_dir("convert_rss");
     json cfg = ModelConfig::tiny().to_json();
     cfg["name"] = "rss-check";

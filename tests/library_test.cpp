@@ -1,6 +1,7 @@
 // libthinkproprio as a user gets it: what the shared library exports and needs, and an installed prefix (header,
 // both libraries, CLI, CMake package, pkg-config) consumed by examples/ built out of tree with CMake (shared and
 // static) and with a plain pkg-config line, whose actions must equal the installed CLI's bitwise.
+#include <cstdio>
 #include <cmath>
 #include <cstdlib>
 #include <cstring>
@@ -173,6 +174,10 @@ TEST(InstalledPackage, ExamplesBuiltOutOfTreeMatchTheInstalledCli) {
     for (auto& e : fs::recursive_directory_iterator(prefix)) {
         if (!e.is_regular_file()) continue;
         const std::string text = tp_test::read_file(e.path().string());
+#if defined(__SANITIZE_ADDRESS__)
+        // make test-sanitize builds with -g: the binaries' debug info names their source files and build folder
+        if (text.compare(0, 4, "\x7f" "ELF") == 0 || text.compare(0, 7, "!<arch>") == 0) continue;
+#endif
         if (e.path().filename() != "thinkproprio") {
             EXPECT_EQ(text.find(TP_SOURCE_DIR), std::string::npos) << e.path() << " names the source tree";
         }
@@ -191,8 +196,15 @@ TEST(InstalledPackage, ExamplesBuiltOutOfTreeMatchTheInstalledCli) {
     for (const Variant v : {Variant{"shared", "-DTHINKPROPRIO_STATIC=OFF"}, Variant{"static", "-DTHINKPROPRIO_STATIC=ON"}}) {
         SCOPED_TRACE(v.name);
         const std::string build = dir + "/build-" + v.name;
+#if defined(__SANITIZE_ADDRESS__)
+        // make test-sanitize: the installed library is instrumented, so its consumers must link the sanitizers too
+        const std::string sanitize = " '-DCMAKE_C_FLAGS=-fsanitize=address,undefined'"
+                                     " '-DCMAKE_EXE_LINKER_FLAGS=-fsanitize=address,undefined'";
+#else
+        const std::string sanitize;
+#endif
         r = tp_test::run(cmake + " -S " + q(project) + " -B " + q(build) + " -DCMAKE_BUILD_TYPE=Release " + v.flags +
-                         " -DCMAKE_PREFIX_PATH=" + q(prefix));
+                         " -DCMAKE_PREFIX_PATH=" + q(prefix) + sanitize);
         ASSERT_EQ(r.exit_code, 0) << r.out << r.err;
         r = tp_test::run(cmake + " --build " + q(build));
         ASSERT_EQ(r.exit_code, 0) << r.out << r.err;
@@ -206,6 +218,12 @@ TEST(InstalledPackage, ExamplesBuiltOutOfTreeMatchTheInstalledCli) {
         EXPECT_EQ(ldd.out.find("libthinkproprio") != std::string::npos, std::string(v.name) == "shared") << ldd.out;
     }
 
+#if defined(__SANITIZE_ADDRESS__)
+    // make test-sanitize: the plain cc line and the Python consumer below run an uninstrumented program against the
+    // instrumented library (ASan refuses to start unless it is linked or preloaded first); the plain build runs them.
+    std::printf("[ NOTE     ] pkg-config and Python consumers not run under AddressSanitizer\n");
+    return;
+#endif
     // a plain cc line with pkg-config; LD_LIBRARY_PATH to run it, as for any library outside the system's paths
     const std::string plain = dir + "/plain";
     fs::create_directories(plain);
